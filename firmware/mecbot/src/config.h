@@ -1,0 +1,102 @@
+// mecbot configuration: every pin, channel, geometry constant and gain lives here.
+// Plain C so the simulated robot (firmware/sim, C) reads the same map the firmware uses.
+#ifndef MECBOT_CONFIG_H
+#define MECBOT_CONFIG_H
+
+#define MECBOT_FIRMWARE_VERSION "1.0.0"
+
+/* ---- Wheels ----------------------------------------------------------------
+ * Index order used everywhere inside the firmware, in ENC, READ and TMOTOR
+ * motor numbers: FL, FR, RL, RR. (CALIB lines print FL, RL, RR, FR: that is a
+ * wire-format detail handled where those lines are written.) */
+#define WHEEL_FL 0
+#define WHEEL_FR 1
+#define WHEEL_RL 2
+#define WHEEL_RR 3
+#define WHEEL_COUNT 4
+
+/* ---- Serial ------------------------------------------------------------- */
+#define SERIAL_BAUD 115200UL
+#define LINE_BUFFER_SIZE 32 /* bytes including the terminator: 31 chars max */
+
+/* ---- Timing ------------------------------------------------------------- */
+#define CONTROL_PERIOD_US 20000UL   /* PID and watchdog tick */
+#define TELEMETRY_PERIOD_US 50000UL /* ODOM / fast ENC (20 Hz) */
+#define IDLE_ENC_PERIOD_US 1000000UL /* ENC while idle (1 Hz) */
+#define MOVING_REPORT_PERIOD_US 1000000UL /* "Moving: remain=" (1 Hz) */
+#define VEL_WATCHDOG_US 200000UL
+#define STALL_TIMEOUT_US 5000000UL
+#define MOVE_TIMEOUT_US 30000000UL
+
+/* ---- PCA9685 (Adafruit Motor Shield V2 layout) --------------------------
+ * Each motor uses three PCA9685 channels: PWM (speed), IN1, IN2 (H-bridge
+ * direction). IN1 high + IN2 low turns the motor shaft "forward"; both high
+ * brakes; both low coasts. Shield motor M1..M4 are wired to FL, FR, RL, RR. */
+#define PCA9685_I2C_ADDR 0x60      /* 7-bit */
+#define PCA9685_PWM_FREQ_HZ 1600
+#define I2C_CLOCK_HZ 400000UL
+#define I2C_TIMEOUT_US 3000UL       /* Wire timeout: a hung bus never blocks the loop */
+#define I2C_FAULT_LIMIT 5           /* consecutive failed transfers -> ERROR: I2C fault */
+
+/* Per wheel: {pwm channel, in1 channel, in2 channel}, index order FL,FR,RL,RR */
+#define MOTOR_CHANNELS { {8, 10, 9}, {13, 11, 12}, {2, 4, 3}, {7, 5, 6} }
+
+/* Right-side motors are mounted mirrored: wheel-forward is shaft-reverse, and
+ * their encoders count the shaft. Bit i set = wheel i reversed (motor and encoder). */
+#define WHEEL_REVERSED_MASK ((1u << WHEEL_FR) | (1u << WHEEL_RR))
+
+/* ---- Encoders (quadrature, decoded x4 by pin-change interrupts) ----------
+ * Shaft-forward sequence on (A,B): 00 -> 10 -> 11 -> 01 -> 00 (A leads B).
+ * Arduino pins / AVR port bits:
+ *   FL: A=D2 (PD2)  B=D3 (PD3)   PCINT2 vector (port D)
+ *   FR: A=D4 (PD4)  B=D5 (PD5)   PCINT2 vector (port D)
+ *   RL: A=D8 (PB0)  B=D9 (PB1)   PCINT0 vector (port B)
+ *   RR: A=A0 (PC0)  B=A1 (PC1)   PCINT1 vector (port C)
+ * Port letters as chars so C code (the simulator) can use them with simavr. */
+#define ENC_PORTS   { 'D', 'D', 'B', 'C' }
+#define ENC_A_BITS  { 2, 4, 0, 0 }
+#define ENC_B_BITS  { 3, 5, 1, 1 }
+
+/* Heartbeat: toggled once per control tick (D13, PB5) so a scope or the
+ * simulator can measure the control period and its jitter. */
+#define HEARTBEAT_PORT 'B'
+#define HEARTBEAT_BIT 5
+
+/* ---- Geometry ----------------------------------------------------------- */
+#define ENCODER_CPR 4320L           /* counts per wheel revolution, x4 decoded */
+#define WHEEL_DIAMETER_MM 80L
+/* ticks per mm = 4320 / (pi * 80) = 17.1887; kept as a ratio of integers */
+#define TICKS_PER_MM_NUM 171887L
+#define TICKS_PER_MM_DEN 10000L
+#define HALF_BASE_PLUS_TRACK_MM 200L /* lx + ly for mecanum kinematics */
+
+/* ---- Velocity mode limits (protocol) ------------------------------------ */
+#define VEL_LINEAR_LIMIT_MM_S 500
+#define VEL_ANGULAR_LIMIT_MRAD_S 2500
+
+/* ---- Position moves ----------------------------------------------------- */
+#define MOVE_SPEED_MIN 20
+#define MOVE_SPEED_MAX 255
+
+/* ---- Calibration defaults (used when EEPROM holds no valid record) ------
+ * Max rates are ticks per control period at PWM 255; dead zone is PWM. */
+#define DEFAULT_MAX_RATE_FWD 150
+#define DEFAULT_MAX_RATE_REV 150
+#define DEFAULT_DEAD_ZONE 40
+#define CALIB_SESSION_PWM 200
+#define CALIB_SESSIONS 3
+
+/* ---- EEPROM record ------------------------------------------------------ */
+#define SETTINGS_EEPROM_ADDR 0
+#define SETTINGS_MAGIC0 'M'
+#define SETTINGS_MAGIC1 'B'
+#define SETTINGS_VERSION 2
+
+/* ---- PID gains (per motor velocity loop, units: PWM per tick/period) ----
+ * Fixed point: gains are scaled by PID_GAIN_SCALE. */
+#define PID_GAIN_SCALE 256
+#define PID_KP 384   /* 1.5  */
+#define PID_KI 128   /* 0.5 per period */
+#define PID_KD 0
+
+#endif

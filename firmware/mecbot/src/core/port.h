@@ -1,0 +1,33 @@
+// The chip layer the core runs on. The core (this folder) calls only these
+// functions; hal/ implements them for the ATmega328P, the host tests implement
+// them with fakes. Link-time binding: no virtual calls, no function pointers.
+#ifndef MECBOT_CORE_PORT_H
+#define MECBOT_CORE_PORT_H
+
+#include <stdint.h>
+#include "flash.h"
+
+// ---- Output (UART). May block while the TX buffer is full. ----
+void port_write_char(char c);
+void port_write_flash(const FlashStr *s);
+
+// ---- Time ----
+uint32_t port_micros(); // wraps after ~71.6 min; compare with (int32_t)(a - b)
+
+// ---- Encoders: counts in wheel-forward sign, index order FL, FR, RL, RR ----
+void port_read_encoders(int32_t counts[4]); // consistent snapshot
+void port_zero_encoders();
+
+// ---- Motors ----
+// pwm -255..255 in wheel-forward sign; 0 brakes that motor.
+// Returns false when the PCA9685 transfer failed (NACK, bus timeout).
+bool port_set_motor(uint8_t wheel, int16_t pwm);
+
+// ---- Persistent storage (EEPROM) ----
+void port_storage_read(uint16_t addr, uint8_t *dst, uint16_t len);
+void port_storage_write(uint16_t addr, const uint8_t *src, uint16_t len);
+
+// ---- Heartbeat: toggled once per control tick ----
+void port_heartbeat();
+
+#endif
