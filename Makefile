@@ -1,0 +1,70 @@
+# mecbot: one entry point for set-up, demo, tests, benchmarks.
+#   make demo   set up, build firmware + simulated robot, drive it through ROS
+#   make test   set up, build, run every test suite
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := $(CURDIR)/.venv
+VPY := $(VENV)/bin/python
+# The ROS wheels look for their resources under AMENT_PREFIX_PATH.
+export AMENT_PREFIX_PATH := $(VENV)
+export PATH := $(VENV)/bin:$(PATH)
+# Keep test and demo traffic on this machine.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+SIM := firmware/build/mecbot-sim
+ELF := firmware/build/mecbot.elf
+
+.PHONY: all setup toolchain venv firmware sim demo test test-firmware test-python \
+        lint bench soak fuzz fuzz-long clean
+
+all: firmware sim
+
+setup: toolchain venv
+
+toolchain:
+	@scripts/setup-toolchain.sh
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: requirements.txt setup.py
+	@test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade "pip" "setuptools<80" wheel
+	$(VPY) -m pip install -q -r requirements.txt
+	$(VPY) -m pip install -q --no-deps -e .
+	@touch $@
+
+firmware: toolchain
+	$(MAKE) -C firmware
+
+sim: firmware
+	$(MAKE) -C firmware sim
+
+demo: setup sim
+	$(VPY) -m ros2_mecbot.demo --out demo-output
+
+test: setup sim test-firmware test-python
+
+test-firmware: toolchain
+	$(MAKE) -C firmware test
+	$(MAKE) -C firmware fuzz-smoke
+
+test-python: venv sim
+	$(VPY) -m pytest test -p no:cacheprovider
+
+lint: venv
+	$(VPY) -m flake8 ros2_mecbot test launch setup.py
+
+bench: setup sim
+	$(VPY) -m ros2_mecbot.bench --out msg_docs/benchmarks.md
+
+soak: setup sim
+	$(VPY) -m ros2_mecbot.soak --minutes $${SOAK_MINUTES:-10} --out msg_docs/reliability.md
+
+fuzz: toolchain
+	$(MAKE) -C firmware fuzz-smoke
+
+fuzz-long: toolchain
+	$(MAKE) -C firmware fuzz-long
+
+clean:
+	rm -rf firmware/build build install log demo-output
