@@ -1,0 +1,23 @@
+# Every parameter of the mecbot driver with its default.
+# Use: ros2 run mecbot driver --ros-args --params-file config/driver.yaml
+#  or: ros2 launch mecbot driver.launch.py
+/**:
+  ros__parameters:
+    port: /dev/ttyACM0          # serial device of the robot (or the simulator's link)
+    baud: 115200
+    reconnect_interval: 0.5     # s between attempts to reopen a vanished port
+    cmd_vel_stamped: false      # true: subscribe geometry_msgs/TwistStamped (Nav2 on Jazzy)
+    cmd_vel_timeout: 0.5        # s without cmd_vel -> STOP (deadman)
+    vel_rate: 10.0              # Hz at which VEL is re-sent while commands flow
+    max_wheel_speed: 0.436      # m/s, the slowest wheel's top speed; commands are scaled to it
+    odom_source: odom           # odom: firmware ODOM lines; encoders: ENC tick deltas
+    odom_frame: odom
+    base_frame: base_link
+    publish_tf: true            # odom -> base_link on /tf (needs tf2_msgs)
+    wheel_joint_names: [front_left_wheel_joint, front_right_wheel_joint,
+                        rear_left_wheel_joint, rear_right_wheel_joint]
+    # diagonal of the 6x6 covariances (x, y, z, roll, pitch, yaw); z/roll/pitch huge = unused
+    pose_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
+    twist_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
+    diagnostics_period: 1.0     # s
+    calibrate_timeout: 90.0     # s the calibrate service waits for the firmware
