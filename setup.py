@@ -22,7 +22,7 @@ setup(
     maintainer_email='dev@mecbot.invalid',
     description='ROS 2 driver for the mecbot mecanum robot',
     license='MIT',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             # ros2 run mecbot <name>
