@@ -22,6 +22,7 @@ private:
   float out_min_ = -255, out_max_ = 255;
   float integral_ = 0;
   float last_measurement_ = 0;
+  bool seeded_ = false; // start() ran: next update() removes its feedforward
 };
 
 #endif
