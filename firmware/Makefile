@@ -1,0 +1,169 @@
+# mecbot firmware build for the ATmega328P (Arduino Uno, 16 MHz), offline.
+#
+#   make            build/mecbot.elf + .hex, size check (fails over budget), RAM map
+#   make size       print flash / RAM use again
+#   make disasm     build/mecbot.lss (full disassembly, for ISR cycle counts)
+#   make flash PORT=/dev/ttyACM0
+#   make test       host unit tests (firmware/test/Makefile)
+#   make sim        simulated robot (firmware/sim/Makefile)
+#   make clean
+#
+# Compiles like the Arduino IDE 1.8 (platform.txt of the AVR core): the core
+# as an archive (only what is referenced gets linked, so e.g. Tone's timer
+# ISR stays out), Wire as objects, the sketch with <Arduino.h> prepended.
+# EXTRA_SRCS=file.cpp adds sources from outside the tree (for bring-up tests).
+
+ARDUINO_AVR ?= /usr/share/arduino/hardware/arduino/avr
+CORE_DIR    := $(ARDUINO_AVR)/cores/arduino
+VARIANT_DIR := $(ARDUINO_AVR)/variants/standard
+WIRE_DIR    := $(ARDUINO_AVR)/libraries/Wire/src
+
+MCU   := atmega328p
+F_CPU := 16000000L
+BUILD := build
+SKETCH_DIR := mecbot
+SRC_DIR    := $(SKETCH_DIR)/src
+
+# Budgets: leave room for growth and for the stack (2048 B RAM in total).
+FLASH_LIMIT ?= 24576
+RAM_LIMIT   ?= 1100
+
+CC      := avr-gcc
+CXX     := avr-g++
+AR      := avr-gcc-ar
+OBJCOPY := avr-objcopy
+OBJDUMP := avr-objdump
+SIZE    := avr-size
+NM      := avr-nm
+AVRDUDE ?= avrdude
+PORT    ?= /dev/ttyACM0
+
+LTO ?= 1
+ifeq ($(LTO),1)
+LTO_FLAGS := -flto
+LTO_LINK  := -flto -fuse-linker-plugin
+endif
+
+DEFINES  := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DARDUINO=10807 -DARDUINO_AVR_UNO -DARDUINO_ARCH_AVR
+INCLUDES := -I$(CORE_DIR) -I$(VARIANT_DIR) -I$(WIRE_DIR) -I$(WIRE_DIR)/utility -I$(SRC_DIR)
+COMMON   := -g -Os -ffunction-sections -fdata-sections -MMD -MP $(LTO_FLAGS) $(DEFINES)
+CFLAGS   := $(COMMON) -std=gnu11
+CXXFLAGS := $(COMMON) -std=gnu++11 -fpermissive -fno-exceptions -fno-threadsafe-statics \
+            -Wno-error=narrowing
+ASFLAGS  := -g -x assembler-with-cpp $(LTO_FLAGS) -MMD -MP $(DEFINES)
+# Our code compiles with warnings on; the Arduino core and Wire as the IDE does (-w),
+# plus the known gcc-avr 5.4 fix for WString.cpp in C++ mode.
+OWN_WARN  := -Wall -Wextra
+VENDOR_WARN := -w -DDECIMAL_DIG=__DECIMAL_DIG__
+LDFLAGS  := -Os -g $(LTO_LINK) -Wl,--gc-sections -mmcu=$(MCU)
+
+CORE_C   := $(wildcard $(CORE_DIR)/*.c)
+CORE_CPP := $(wildcard $(CORE_DIR)/*.cpp)
+CORE_S   := $(wildcard $(CORE_DIR)/*.S)
+CORE_OBJS := $(patsubst $(CORE_DIR)/%,$(BUILD)/arduino/%.o,$(CORE_C) $(CORE_CPP) $(CORE_S))
+
+WIRE_SRCS := $(WIRE_DIR)/Wire.cpp $(WIRE_DIR)/utility/twi.c
+WIRE_OBJS := $(patsubst $(WIRE_DIR)/%,$(BUILD)/wire/%.o,$(WIRE_SRCS))
+
+OWN_SRCS := $(wildcard $(SRC_DIR)/core/*.cpp) $(wildcard $(SRC_DIR)/hal/*.cpp)
+OWN_OBJS := $(patsubst $(SRC_DIR)/%,$(BUILD)/src/%.o,$(OWN_SRCS))
+SKETCH_CPP := $(BUILD)/sketch/mecbot.ino.cpp
+SKETCH_OBJ := $(SKETCH_CPP).o
+EXTRA_OBJS := $(patsubst %,$(BUILD)/extra/%.o,$(notdir $(EXTRA_SRCS)))
+
+ELF := $(BUILD)/mecbot.elf
+HEX := $(BUILD)/mecbot.hex
+RAM_MAP := $(BUILD)/ram-map.txt
+
+.PHONY: all size disasm flash test sim clean
+.DELETE_ON_ERROR:
+
+all: $(HEX) $(RAM_MAP)
+	@$(MAKE) --no-print-directory size
+
+# ---- compile -------------------------------------------------------------
+$(BUILD)/arduino/%.c.o: $(CORE_DIR)/%.c
+	@mkdir -p $(@D)
+	$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+$(BUILD)/arduino/%.cpp.o: $(CORE_DIR)/%.cpp
+	@mkdir -p $(@D)
+	$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+$(BUILD)/arduino/%.S.o: $(CORE_DIR)/%.S
+	@mkdir -p $(@D)
+	$(CC) -c $(ASFLAGS) $(INCLUDES) $< -o $@
+$(BUILD)/core.a: $(CORE_OBJS)
+	@rm -f $@
+	$(AR) rcs $@ $^
+
+$(BUILD)/wire/%.c.o: $(WIRE_DIR)/%.c
+	@mkdir -p $(@D)
+	$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+$(BUILD)/wire/%.cpp.o: $(WIRE_DIR)/%.cpp
+	@mkdir -p $(@D)
+	$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+
+$(BUILD)/src/%.cpp.o: $(SRC_DIR)/%.cpp
+	@mkdir -p $(@D)
+	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $< -o $@
+
+# The IDE's sketch preprocessing, minus prototype generation (the .ino
+# declares nothing it uses before defining it).
+$(SKETCH_CPP): $(SKETCH_DIR)/mecbot.ino
+	@mkdir -p $(@D)
+	{ echo '#include <Arduino.h>'; echo '#line 1 "$(abspath $<)"'; cat $<; } > $@
+$(SKETCH_OBJ): $(SKETCH_CPP)
+	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) -I$(SKETCH_DIR) $< -o $@
+
+$(BUILD)/extra/%.o: $(filter %/$(basename $(notdir $*)).cpp,$(EXTRA_SRCS))
+	@mkdir -p $(@D)
+	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $(filter %/$*,$(EXTRA_SRCS)) -o $@
+
+# ---- link ----------------------------------------------------------------
+$(ELF): $(SKETCH_OBJ) $(OWN_OBJS) $(WIRE_OBJS) $(EXTRA_OBJS) $(BUILD)/core.a
+	$(CC) $(LDFLAGS) -o $@ $(SKETCH_OBJ) $(OWN_OBJS) $(WIRE_OBJS) $(EXTRA_OBJS) \
+	    $(BUILD)/core.a -L$(BUILD) -lm -Wl,-Map,$(BUILD)/mecbot.map
+
+$(HEX): $(ELF)
+	$(OBJCOPY) -O ihex -R .eeprom $< $@
+
+# Every statically allocated RAM byte by symbol, largest first; the footer
+# reconciles the symbol sum with the section sizes (the remainder is unnamed
+# data such as string literals and alignment).
+$(RAM_MAP): $(ELF)
+	@{ \
+	  echo "# static RAM of $(ELF): .data + .bss symbols, bytes (decimal), largest first"; \
+	  $(NM) -C -S --size-sort -r -t d $< | awk '$$3 ~ /^[bBdD]$$/ { printf "%6d  %s  %s\n", $$2, $$3, substr($$0, index($$0, $$4)) }'; \
+	  $(SIZE) -A $< | awk '$$1 == ".data" { d = $$2 } $$1 == ".bss" { b = $$2 } $$1 == ".noinit" { n = $$2 } \
+	    END { printf "# sections: .data %d + .bss %d + .noinit %d = %d bytes\n", d, b, n, d + b + n }'; \
+	  $(NM) -S -t d $< | awk '$$3 ~ /^[bBdD]$$/ { s += $$2 } END { printf "# named symbols total: %d bytes\n", s }'; \
+	} > $@
+
+# ---- report / check ------------------------------------------------------
+size: $(ELF)
+	@$(SIZE) -A $< | awk -v fl=$(FLASH_LIMIT) -v rl=$(RAM_LIMIT) ' \
+	  $$1 == ".text" { t = $$2 } $$1 == ".data" { d = $$2 } $$1 == ".bss" { b = $$2 } $$1 == ".noinit" { n = $$2 } \
+	  END { flash = t + d; ram = d + b + n; \
+	    printf "flash: %5d bytes (.text %d + .data %d) of %d budget (32768 chip, 0.5 KB bootloader)\n", flash, t, d, fl; \
+	    printf "RAM:   %5d bytes (.data %d + .bss %d + .noinit %d) of %d budget, %d left for stack of 2048\n", ram, d, b, n, rl, 2048 - ram; \
+	    bad = 0; \
+	    if (flash > fl) { print "ERROR: flash over budget"; bad = 1 } \
+	    if (ram > rl) { print "ERROR: static RAM over budget"; bad = 1 } \
+	    exit bad }'
+
+disasm: $(ELF)
+	$(OBJDUMP) -d -C $< > $(BUILD)/mecbot.lss
+	@echo "wrote $(BUILD)/mecbot.lss"
+
+flash: $(HEX)
+	$(AVRDUDE) -c arduino -p m328p -P $(PORT) -b 115200 -U flash:w:$(HEX):i
+
+test:
+	$(MAKE) -C test
+
+sim:
+	$(MAKE) -C sim
+
+clean:
+	rm -rf $(BUILD)
+
+-include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

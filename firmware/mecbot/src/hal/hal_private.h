@@ -1,0 +1,11 @@
+// Init steps shared between the hal/ files; not part of the core's interface.
+#ifndef MECBOT_HAL_PRIVATE_H
+#define MECBOT_HAL_PRIVATE_H
+
+void hal_serial_init();
+void hal_heartbeat_init();
+void hal_encoders_enable_pullups();
+void hal_encoders_start(); // samples the pins, then enables the pin-change interrupts
+void hal_motors_init();    // Wire + PCA9685 setup, all motors braked
+
+#endif
