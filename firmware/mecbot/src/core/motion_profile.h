@@ -24,6 +24,8 @@ private:
   int32_t stop_margin_ = 0; // ticks before the target at which braking starts
   float cruise_ = 0;
   float current_ = 0;
+  float accel_ = 0; // rate change per period (up and down)
+  float crawl_ = 0; // slowest rate commanded before the brake point
 };
 
 #endif
