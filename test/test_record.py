@@ -89,7 +89,8 @@ def test_records_every_message_with_both_readers(ros_node, tmp_path):
     bagdir = tmp_path / 'bag'
     odom_pub = ros_node.create_publisher(Odometry, '/odom', 10)
     joint_pub = ros_node.create_publisher(
-        JointState, '/joint_states', QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+        JointState, '/joint_states',
+        QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
     wire = []
     ros_node.create_subscription(Odometry, '/odom', wire.append, 100, raw=True)
     proc = start_recorder(bagdir, ['/odom', 'joint_states', '/diagnostics'],
