@@ -11,7 +11,8 @@
 # Compiles like the Arduino IDE 1.8 (platform.txt of the AVR core): the core
 # as an archive (only what is referenced gets linked, so e.g. Tone's timer
 # ISR stays out), Wire as objects, the sketch with <Arduino.h> prepended.
-# EXTRA_SRCS=file.cpp adds sources from outside the tree (for bring-up tests).
+# EXTRA_SRCS=/abs/file.cpp adds C++ sources from outside the tree (bring-up
+# stubs; never commit those into src/). V=1 shows the full command lines.
 
 ARDUINO_AVR ?= /usr/share/arduino/hardware/arduino/avr
 CORE_DIR    := $(ARDUINO_AVR)/cores/arduino
@@ -35,8 +36,15 @@ OBJCOPY := avr-objcopy
 OBJDUMP := avr-objdump
 SIZE    := avr-size
 NM      := avr-nm
+CXXFILT := avr-c++filt
 AVRDUDE ?= avrdude
 PORT    ?= /dev/ttyACM0
+
+ifeq ($(V),1)
+Q :=
+else
+Q := @
+endif
 
 LTO ?= 1
 ifeq ($(LTO),1)
@@ -70,6 +78,7 @@ OWN_OBJS := $(patsubst $(SRC_DIR)/%,$(BUILD)/src/%.o,$(OWN_SRCS))
 SKETCH_CPP := $(BUILD)/sketch/mecbot.ino.cpp
 SKETCH_OBJ := $(SKETCH_CPP).o
 EXTRA_OBJS := $(patsubst %,$(BUILD)/extra/%.o,$(notdir $(EXTRA_SRCS)))
+vpath %.cpp $(sort $(dir $(EXTRA_SRCS)))
 
 ELF := $(BUILD)/mecbot.elf
 HEX := $(BUILD)/mecbot.hex
@@ -84,59 +93,79 @@ all: $(HEX) $(RAM_MAP)
 # ---- compile -------------------------------------------------------------
 $(BUILD)/arduino/%.c.o: $(CORE_DIR)/%.c
 	@mkdir -p $(@D)
-	$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+	@echo "  CC      $(notdir $<)"
+	$(Q)$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
 $(BUILD)/arduino/%.cpp.o: $(CORE_DIR)/%.cpp
 	@mkdir -p $(@D)
-	$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+	@echo "  CXX     $(notdir $<)"
+	$(Q)$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
 $(BUILD)/arduino/%.S.o: $(CORE_DIR)/%.S
 	@mkdir -p $(@D)
-	$(CC) -c $(ASFLAGS) $(INCLUDES) $< -o $@
+	@echo "  AS      $(notdir $<)"
+	$(Q)$(CC) -c $(ASFLAGS) $(INCLUDES) $< -o $@
 $(BUILD)/core.a: $(CORE_OBJS)
 	@rm -f $@
-	$(AR) rcs $@ $^
+	@echo "  AR      $(notdir $@)"
+	$(Q)$(AR) rcs $@ $^
 
 $(BUILD)/wire/%.c.o: $(WIRE_DIR)/%.c
 	@mkdir -p $(@D)
-	$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+	@echo "  CC      $(notdir $<)"
+	$(Q)$(CC) -c $(CFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
 $(BUILD)/wire/%.cpp.o: $(WIRE_DIR)/%.cpp
 	@mkdir -p $(@D)
-	$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
+	@echo "  CXX     $(notdir $<)"
+	$(Q)$(CXX) -c $(CXXFLAGS) $(VENDOR_WARN) $(INCLUDES) $< -o $@
 
 $(BUILD)/src/%.cpp.o: $(SRC_DIR)/%.cpp
 	@mkdir -p $(@D)
-	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $< -o $@
+	@echo "  CXX     $<"
+	$(Q)$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $< -o $@
 
 # The IDE's sketch preprocessing, minus prototype generation (the .ino
 # declares nothing it uses before defining it).
 $(SKETCH_CPP): $(SKETCH_DIR)/mecbot.ino
 	@mkdir -p $(@D)
-	{ echo '#include <Arduino.h>'; echo '#line 1 "$(abspath $<)"'; cat $<; } > $@
+	$(Q){ echo '#include <Arduino.h>'; echo '#line 1 "$(abspath $<)"'; cat $<; } > $@
 $(SKETCH_OBJ): $(SKETCH_CPP)
-	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) -I$(SKETCH_DIR) $< -o $@
+	@echo "  CXX     $(SKETCH_DIR)/mecbot.ino"
+	$(Q)$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) -I$(SKETCH_DIR) $< -o $@
 
-$(BUILD)/extra/%.o: $(filter %/$(basename $(notdir $*)).cpp,$(EXTRA_SRCS))
+$(BUILD)/extra/%.cpp.o: %.cpp
 	@mkdir -p $(@D)
-	$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $(filter %/$*,$(EXTRA_SRCS)) -o $@
+	@echo "  CXX     $< (EXTRA_SRCS)"
+	$(Q)$(CXX) -c $(CXXFLAGS) $(OWN_WARN) $(INCLUDES) $< -o $@
 
 # ---- link ----------------------------------------------------------------
 $(ELF): $(SKETCH_OBJ) $(OWN_OBJS) $(WIRE_OBJS) $(EXTRA_OBJS) $(BUILD)/core.a
-	$(CC) $(LDFLAGS) -o $@ $(SKETCH_OBJ) $(OWN_OBJS) $(WIRE_OBJS) $(EXTRA_OBJS) \
+	@echo "  LD      $@"
+	$(Q)$(CC) $(LDFLAGS) -o $@ $(SKETCH_OBJ) $(OWN_OBJS) $(WIRE_OBJS) $(EXTRA_OBJS) \
 	    $(BUILD)/core.a -L$(BUILD) -lm -Wl,-Map,$(BUILD)/mecbot.map
 
 $(HEX): $(ELF)
-	$(OBJCOPY) -O ihex -R .eeprom $< $@
+	$(Q)$(OBJCOPY) -O ihex -R .eeprom $< $@
 
-# Every statically allocated RAM byte by symbol, largest first; the footer
-# reconciles the symbol sum with the section sizes (the remainder is unnamed
-# data such as string literals and alignment).
-$(RAM_MAP): $(ELF)
-	@{ \
-	  echo "# static RAM of $(ELF): .data + .bss symbols, bytes (decimal), largest first"; \
-	  $(NM) -C -S --size-sort -r -t d $< | awk '$$3 ~ /^[bBdD]$$/ { printf "%6d  %s  %s\n", $$2, $$3, substr($$0, index($$0, $$4)) }'; \
+# Every statically allocated RAM byte by symbol, largest first. Bytes between
+# symbols (string literals kept in RAM, alignment) are listed as "(unnamed)",
+# so the list sums to .data + .bss exactly; the footer checks that.
+$(RAM_MAP): $(ELF) Makefile
+	$(Q){ \
+	  echo "# static RAM of $(ELF): .data + .bss, bytes (decimal), largest first"; \
+	  echo "# size  type  address  symbol   (d/D = .data: initialised, costs flash too; b/B = .bss)"; \
+	  $(NM) -S -n -t d $< | awk '$$3 ~ /^[bBdD]$$/' | sed -E 's/\.lto_priv\.[0-9]+$$//' | $(CXXFILT) | \
+	    awk 'BEGIN { end = 8388864 } { a = $$1 + 0; n = $$2 + 0; \
+	           if (a > end) printf "%6d  ?  0x%06x  (unnamed)\n", a - end, end - 8388608; \
+	           name = $$4; for (i = 5; i <= NF; i++) name = name " " $$i; \
+	           printf "%6d  %s  0x%06x  %s\n", n, $$3, a - 8388608, name; end = a + n }' | \
+	    sort -k1,1nr -k3,3; \
 	  $(SIZE) -A $< | awk '$$1 == ".data" { d = $$2 } $$1 == ".bss" { b = $$2 } $$1 == ".noinit" { n = $$2 } \
 	    END { printf "# sections: .data %d + .bss %d + .noinit %d = %d bytes\n", d, b, n, d + b + n }'; \
-	  $(NM) -S -t d $< | awk '$$3 ~ /^[bBdD]$$/ { s += $$2 } END { printf "# named symbols total: %d bytes\n", s }'; \
-	} > $@
+	} > $@.tmp
+	$(Q)awk '/^ *[0-9]/ { s += $$1 } /^# sections/ { t = $$(NF - 1) } \
+	    END { printf "# listed total: %d bytes\n", s; \
+	          if (s != t) { print "# WARNING: list and sections differ"; print "warning: RAM map: " s " listed, " t " in sections" > "/dev/stderr" } }' \
+	    $@.tmp > $@.sum
+	$(Q)cat $@.tmp $@.sum > $@ && rm -f $@.tmp $@.sum
 
 # ---- report / check ------------------------------------------------------
 size: $(ELF)

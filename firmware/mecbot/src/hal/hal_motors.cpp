@@ -10,6 +10,7 @@
 // 0 = brake (both on, duty channel off). Coast (both off) is never used.
 #include <Arduino.h>
 #include <Wire.h>
+#include <avr/pgmspace.h>
 
 #include "../config.h"
 #include "../core/port.h"
@@ -52,6 +53,9 @@ static_assert(contiguous(0) && contiguous(1) && contiguous(2) && contiguous(3),
               "each motor's three PCA9685 channels must be contiguous (one transfer)");
 
 constexpr int16_t kUnknown = INT16_MIN; // cache value that no pwm equals
+
+// Runtime copy in flash: a const array indexed at run time would sit in RAM.
+const uint8_t kChannelsFlash[WHEEL_COUNT][3] PROGMEM = MOTOR_CHANNELS;
 
 int16_t g_last_pwm[WHEEL_COUNT] = {kUnknown, kUnknown, kUnknown, kUnknown};
 bool g_configured = false; // false after any failed transfer: re-run the chip setup
@@ -137,7 +141,8 @@ bool port_set_motor(uint8_t wheel, int16_t pwm) {
   if (duty > kDutyMax) {
     duty = kDutyMax;
   }
-  const uint8_t *ch = kChannels[wheel];
+  uint8_t ch[3];
+  memcpy_P(ch, kChannelsFlash[wheel], sizeof ch);
   const uint8_t first = min3(ch[0], ch[1], ch[2]);
 
   Wire.beginTransmission(static_cast<uint8_t>(PCA9685_I2C_ADDR));
