@@ -1,0 +1,123 @@
+#include "fake_port.h"
+
+#include <cmath>
+#include <cstring>
+
+#include "core/app.h"
+#include "core/port.h"
+
+namespace fake {
+
+State state;
+
+void reset(uint32_t start_us) {
+  state = State();
+  state.now_us = start_us;
+  std::memset(state.eeprom, 0xFF, sizeof state.eeprom);
+}
+
+std::vector<std::string> take_lines() {
+  std::vector<std::string> out;
+  out.swap(state.lines);
+  state.line_times.clear();
+  return out;
+}
+
+int32_t count(int wheel) {
+  return int32_t(int64_t(std::floor(state.position[wheel])) - state.zero_offset[wheel]);
+}
+
+void add_ticks(int wheel, int32_t ticks) { state.position[wheel] += ticks; }
+
+void step_plant(uint32_t dt_us) {
+  const double dt = dt_us / 1e6;
+  for (int w = 0; w < 4; ++w) {
+    const Motor &m = state.motor[w];
+    if (m.locked) {
+      state.speed[w] = 0;
+      continue;
+    }
+    const double pwm = state.pwm[w];
+    const double size = std::fabs(pwm);
+    double target = 0; // ticks/s
+    if (size > m.dead_zone) {
+      const double max_rate = (pwm > 0 ? m.max_fwd : m.max_rev) * 50.0; // per period -> per s
+      target = (pwm > 0 ? 1 : -1) * (size - m.dead_zone) / (255.0 - m.dead_zone) * max_rate;
+    }
+    state.speed[w] += (target - state.speed[w]) * (1.0 - std::exp(-dt / m.tau_s));
+    state.position[w] += state.speed[w] * dt;
+  }
+}
+
+void run_us(uint64_t us, uint32_t step_us) {
+  for (uint64_t t = 0; t < us; t += step_us) {
+    step_plant(step_us);
+    state.now_us += step_us;
+    app_poll();
+  }
+}
+
+void send(const std::string &text) {
+  for (char c : text) app_receive(uint8_t(c));
+}
+
+bool wheels_at_rest() {
+  for (int w = 0; w < 4; ++w) {
+    if (std::fabs(state.speed[w]) > 0.5) return false;
+  }
+  return true;
+}
+
+} // namespace fake
+
+// ---- core/port.h ----
+
+using fake::state;
+
+void port_write_char(char c) {
+  if (c == '\n') {
+    if (!state.partial.empty() && state.partial.back() == '\r') state.partial.pop_back();
+    else ++state.bare_newlines;
+    state.lines.push_back(state.partial);
+    state.line_times.push_back(state.now_us);
+    state.partial.clear();
+  } else {
+    state.partial.push_back(c);
+  }
+}
+
+void port_write_flash(const FlashStr *s) {
+  for (const char *p = reinterpret_cast<const char *>(s); *p; ++p) port_write_char(*p);
+}
+
+uint32_t port_micros() { return state.now_us; }
+
+void port_read_encoders(int32_t counts[4]) {
+  for (int w = 0; w < 4; ++w) counts[w] = fake::count(w);
+}
+
+void port_zero_encoders() {
+  for (int w = 0; w < 4; ++w) state.zero_offset[w] = int64_t(std::floor(state.position[w]));
+}
+
+bool port_set_motor(uint8_t wheel, int16_t pwm) {
+  ++state.motor_writes;
+  if (state.fail_all_writes) return false;
+  if (state.fail_next_writes > 0) {
+    --state.fail_next_writes;
+    return false;
+  }
+  if (wheel < 4) state.pwm[wheel] = pwm;
+  return true;
+}
+
+void port_storage_read(uint16_t addr, uint8_t *dst, uint16_t len) {
+  for (uint16_t i = 0; i < len; ++i) dst[i] = state.eeprom[(addr + i) % sizeof state.eeprom];
+}
+
+void port_storage_write(uint16_t addr, const uint8_t *src, uint16_t len) {
+  ++state.eeprom_writes;
+  for (uint16_t i = 0; i < len; ++i) state.eeprom[(addr + i) % sizeof state.eeprom] = src[i];
+}
+
+void port_heartbeat() { ++state.heartbeats; }
