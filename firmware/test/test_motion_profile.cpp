@@ -208,8 +208,9 @@ TEST(MoveProfile, StopsWithin34TicksMiscalibratedWheels) {
 }
 
 TEST(MoveProfile, StopsWithin34TicksHeavierRobot) {
-  // 80 ms lag: margin in the deceleration curve. (At 100 ms the host plant
-  // reaches +36 ticks for 860-tick moves: beyond what this profile covers.)
+  // 80 ms lag, beyond the nominal 50 ms: margin check. Short 200-tick moves
+  // come closest (+31 ticks: the PID integral builds up during the lag).
+  // At 100 ms this plant exceeds 34 ticks: not covered.
   Wheel heavy(150.0f, 0.08f, 0.08f);
   check_accuracy("heavy, tau 80ms", heavy, false);
 }

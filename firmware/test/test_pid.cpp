@@ -139,6 +139,31 @@ TEST(Pid, BumplessStart) {
   EXPECT_FLOAT_EQ(no_ff.update(14, 10, 0), -60.0f + 1.5f * 4 + 0.5f * 4);
 }
 
+TEST(Pid, StartFromRestKeepsTheFeedforward) {
+  Pid pid;
+  pid.configure(1.5f, 0.5f, 0, -255, 255);
+  pid.start(0, 0);
+  // Wheel at rest, new setpoint 12 with feedforward 57: nothing to continue
+  // from, so feedforward and P+I act in full.
+  EXPECT_FLOAT_EQ(pid.update(12, 0, 57), 57 + 1.5f * 12 + 0.5f * 12);
+}
+
+TEST(Pid, StartHandoverToANewSetpoint) {
+  Pid pid;
+  pid.configure(1.5f, 0.5f, 0, -255, 255);
+  // Wheel turning at 50 ticks/period with PWM 140; new setpoint 60 whose
+  // feedforward is 96: 50/60 of it (80) is taken as already in the 140.
+  pid.start(50, 140);
+  // Output = 140 + (96 - 80) + P + I.
+  EXPECT_FLOAT_EQ(pid.update(60, 50, 96), 140 + 16 + 1.5f * 10 + 0.5f * 10);
+  // Reversal: setpoint of the other sign, nothing of the new feedforward is
+  // in the current output.
+  Pid rev;
+  rev.configure(1.5f, 0.5f, 0, -255, 255);
+  rev.start(20, 60);
+  EXPECT_FLOAT_EQ(rev.update(-20, 20, -70), 60 - 70 - 1.5f * 40 - 0.5f * 40);
+}
+
 TEST(Pid, StartClampsToLimits) {
   Pid pid;
   pid.configure(1, 0.5f, 0, -100, 100);

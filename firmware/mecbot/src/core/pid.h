@@ -10,7 +10,9 @@ public:
   // ki and kd are per control period (already multiplied/divided by the period).
   void configure(float kp, float ki, float kd, float out_min, float out_max);
   // Bumpless start: the next update() continues from `current_output` at
-  // `measurement`, with no derivative spike from stale history.
+  // `measurement`, with no derivative spike from stale history. The share
+  // measurement/setpoint of the next feedforward is taken out of the seeded
+  // integral (all of it at zero error, none when starting from rest).
   void start(float measurement, float current_output);
   // One control period. `feedforward` (from calibration) is added to P+I+D;
   // the integral is clamped so feedforward + P + I stays within the limits.
@@ -22,7 +24,7 @@ private:
   float out_min_ = -255, out_max_ = 255;
   float integral_ = 0;
   float last_measurement_ = 0;
-  bool seeded_ = false; // start() ran: next update() removes its feedforward
+  bool seeded_ = false; // start() ran: next update() removes the feedforward share
 };
 
 #endif
