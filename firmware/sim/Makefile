@@ -1,0 +1,35 @@
+# mecbot-sim: the simulated robot (simavr 1.6 + models). Builds ../build/mecbot-sim.
+# Debian's simavr has no usable pkg-config file: headers in /usr/include/simavr.
+BUILD   := ../build
+TARGET  := $(BUILD)/mecbot-sim
+SRCS    := main.c link.c pca9685.c physics.c control.c stats.c
+OBJS    := $(patsubst %.c,$(BUILD)/sim-obj/%.o,$(SRCS))
+CC      ?= cc
+CFLAGS  ?= -O2 -g
+CFLAGS  += -std=gnu11 -Wall -Wextra -Wno-unused-parameter -I/usr/include/simavr
+LDLIBS  := -lsimavr -lsimavrparts -lelf -lutil -lpthread -lm
+
+SELFTEST_ELF := $(BUILD)/sim-selftest.elf
+
+.PHONY: all clean selftest check
+all: $(TARGET)
+
+$(TARGET): $(OBJS)
+	$(CC) $(CFLAGS) -o $@ $^ $(LDLIBS)
+
+$(BUILD)/sim-obj/%.o: %.c sim.h ../mecbot/src/config.h | $(BUILD)/sim-obj
+	$(CC) $(CFLAGS) -c -o $@ $<
+
+$(BUILD)/sim-obj:
+	mkdir -p $@
+
+# tiny bare-metal AVR program to exercise the simulator without the firmware
+selftest: $(SELFTEST_ELF)
+$(SELFTEST_ELF): selftest/selftest.c ../mecbot/src/config.h | $(BUILD)/sim-obj
+	avr-gcc -mmcu=atmega328p -DF_CPU=16000000UL -Os -Wall -o $@ $<
+
+check: $(TARGET) $(SELFTEST_ELF)
+	python3 selftest/run_selftest.py $(TARGET) $(SELFTEST_ELF)
+
+clean:
+	rm -rf $(BUILD)/sim-obj $(TARGET) $(SELFTEST_ELF)

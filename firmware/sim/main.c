@@ -1,0 +1,384 @@
+// mecbot-sim: command line, MCU set-up, EEPROM persistence, the main loop
+// (run cycles in chunks, pace them to the wall clock, serve the pty and the
+// control socket) and a clean exit.
+#define _GNU_SOURCE
+#include <errno.h>
+#include <getopt.h>
+#include <libgen.h>
+#include <limits.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <simavr/avr_eeprom.h>
+#include <simavr/sim_elf.h>
+
+#include "sim.h"
+
+
+sim_t g_sim;
+
+static volatile sig_atomic_t got_signal;
+
+double wall_now(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+avr_cycle_count_t sim_cycle(sim_t *s)
+{
+	return s->cycle_base + s->avr->cycle;
+}
+
+double sim_seconds(sim_t *s)
+{
+	return (double)(sim_cycle(s) - s->sim_start) / s->freq;
+}
+
+static void on_signal(int sig)
+{
+	(void)sig;
+	got_signal = 1;
+}
+
+static void usage(FILE *f)
+{
+	fprintf(f,
+		"usage: mecbot-sim [--link PATH] [--truth FILE] [--eeprom FILE] [--speed X]\n"
+		"                  [--control SOCKET] [--no-reset-on-open] [--stats-json FILE] [ELF]\n"
+		"  --link PATH         symlink to the serial pty (default /tmp/mecbot-tty)\n"
+		"  --truth FILE        write ground truth as JSON lines (100 Hz sim time)\n"
+		"  --eeprom FILE       EEPROM image, loaded at start, saved on change and exit\n"
+		"  --speed X           sim/wall time ratio (default 1 = real time, 0 = flat out)\n"
+		"  --control SOCKET    Unix socket for fault injection and queries\n"
+		"  --no-reset-on-open  do not reset the MCU when a host opens the port\n"
+		"  --stats-json FILE   write the measurements as JSON at exit\n"
+		"  ELF                 firmware (default: mecbot.elf beside this binary)\n");
+}
+
+/* ---- EEPROM -------------------------------------------------------------- */
+static int eeprom_get(sim_t *s, uint8_t *dst)
+{
+	avr_eeprom_desc_t d = { .ee = dst, .offset = 0, .size = s->eeprom_size };
+	return avr_ioctl(s->avr, AVR_IOCTL_EEPROM_GET, &d);
+}
+
+static void eeprom_set(sim_t *s, uint8_t *src)
+{
+	avr_eeprom_desc_t d = { .ee = src, .offset = 0, .size = s->eeprom_size };
+	avr_ioctl(s->avr, AVR_IOCTL_EEPROM_SET, &d);
+}
+
+static void eeprom_load(sim_t *s)
+{
+	memset(s->eeprom, 0xFF, sizeof s->eeprom);
+	if (s->eeprom_path) {
+		FILE *f = fopen(s->eeprom_path, "rb");
+		if (f) {
+			size_t n = fread(s->eeprom, 1, s->eeprom_size, f);
+			fclose(f);
+			fprintf(stderr, "mecbot-sim: EEPROM %s loaded (%zu bytes)\n", s->eeprom_path, n);
+		} else {
+			fprintf(stderr, "mecbot-sim: EEPROM %s absent: blank (0xFF)\n", s->eeprom_path);
+		}
+	}
+	eeprom_set(s, s->eeprom);
+	memcpy(s->eeprom_saved, s->eeprom, sizeof s->eeprom);
+}
+
+void eeprom_sync(sim_t *s, int force)
+{
+	uint8_t now[1024];
+	if (!s->eeprom_path || eeprom_get(s, now) < 0)
+		return;
+	if (!force && memcmp(now, s->eeprom_saved, s->eeprom_size) == 0)
+		return;
+	char tmp[PATH_MAX];
+	snprintf(tmp, sizeof tmp, "%s.tmp", s->eeprom_path);
+	FILE *f = fopen(tmp, "wb");
+	if (!f) {
+		fprintf(stderr, "mecbot-sim: cannot write %s: %s\n", tmp, strerror(errno));
+		return;
+	}
+	fwrite(now, 1, s->eeprom_size, f);
+	fclose(f);
+	rename(tmp, s->eeprom_path);
+	memcpy(s->eeprom_saved, now, s->eeprom_size);
+}
+
+/* ---- MCU ----------------------------------------------------------------- */
+static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
+{
+	// simavr's raw sleep calls usleep(); our main loop does the pacing
+	(void)avr;
+	(void)how_long;
+}
+
+void sim_reset_mcu(sim_t *s, int power_cycle)
+{
+	uint8_t ee[1024];
+	int have_ee = eeprom_get(s, ee) == 0;
+	avr_cycle_count_t before = s->avr->cycle;
+	avr_reset(s->avr);
+	if (s->avr->cycle < before)
+		s->cycle_base += before - s->avr->cycle;
+	s->avr->sleep = no_sleep;
+	if (have_ee)
+		eeprom_set(s, ee); // EEPROM survives resets and power cycles
+	if (power_cycle)
+		pca9685_power_on(&s->pca); // the shield's logic loses power too
+	physics_attach(s);
+	link_attach(s);
+	stats_reset_mcu(s);
+	fprintf(stderr, "mecbot-sim: MCU %s at t=%.3f s\n", power_cycle ? "power-cycled" : "reset",
+	        sim_seconds(s));
+}
+
+static uint32_t static_ram_bytes(elf_firmware_t *f)
+{
+#if ELF_SYMBOLS
+	for (uint32_t i = 0; i < f->symbolcount; i++) {
+		const char *name = f->symbol[i]->symbol;
+		if (strcmp(name, "__bss_end") == 0 || strcmp(name, "_end") == 0) {
+			uint32_t a = f->symbol[i]->addr & 0xFFFF;
+			if (a >= 0x100)
+				return a - 0x100;
+		}
+	}
+#endif
+	return f->datasize + f->bsssize;
+}
+
+static char *default_elf(const char *argv0)
+{
+	static char path[PATH_MAX];
+	char self[PATH_MAX];
+	ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
+	if (n <= 0) {
+		snprintf(self, sizeof self, "%s", argv0);
+	} else {
+		self[n] = 0;
+	}
+	snprintf(path, sizeof path, "%s/mecbot.elf", dirname(self));
+	return path;
+}
+
+/* ---- main loop ------------------------------------------------------------ */
+static void run_chunk(sim_t *s, avr_cycle_count_t cycles)
+{
+	avr_t *avr = s->avr;
+	avr_cycle_count_t end = avr->cycle + cycles;
+	stats_t *st = &s->stats;
+	while (avr->cycle < end && !s->quit) {
+		uint8_t ptr = avr->interrupts.running_ptr;
+		int vector = ptr ? avr->interrupts.running[ptr - 1]->vector : 0;
+		avr_cycle_count_t c0 = avr->cycle;
+		int state = avr_run(avr);
+		uint16_t sp = avr->data[R_SPL] | (avr->data[R_SPH] << 8);
+		if (sp < st->min_sp && sp >= 0x100)
+			st->min_sp = sp;
+		stats_step(s, vector, avr->cycle - c0, state == cpu_Sleeping);
+		if (avr->interrupts.running_ptr > ptr) {
+			int v = avr->interrupts.running[avr->interrupts.running_ptr - 1]->vector;
+			if (v < SIM_MAX_VECTORS)
+				st->isr_calls[v]++;
+		}
+		if (state == cpu_Done || state == cpu_Crashed) {
+			fprintf(stderr, "mecbot-sim: firmware %s at pc=0x%04x t=%.3f s; resetting\n",
+			        state == cpu_Done ? "stopped (sleep with interrupts off)" : "crashed",
+			        avr->pc, sim_seconds(s));
+			sim_reset_mcu(s, 0);
+		}
+	}
+}
+
+static void service_io(sim_t *s, double timeout_s)
+{
+	struct pollfd fds[16];
+	int n = 0;
+	link_poll_fds(s, fds, &n);
+	control_poll_fds(s, fds, &n);
+	poll(fds, n, 0);
+	link_service(s, fds, n);
+	control_service(s, fds, n);
+	if (timeout_s <= 0)
+		return;
+	// sleep until due or until a host/control byte arrives; a master with
+	// no host reports POLLHUP at once, so leave it out while nobody listens
+	n = 0;
+	if (s->host_open)
+		link_poll_fds(s, fds, &n);
+	control_poll_fds(s, fds, &n);
+	struct timespec ts = { (time_t)timeout_s, (long)((timeout_s - (time_t)timeout_s) * 1e9) };
+	if (ppoll(fds, n, &ts, NULL) > 0) {
+		link_service(s, fds, n);
+		control_service(s, fds, n);
+	}
+}
+
+static void main_loop(sim_t *s)
+{
+	double pace_wall = wall_now();
+	avr_cycle_count_t pace_cycle = sim_cycle(s);
+	double last_warn = 0, last_eeprom = pace_wall;
+	// 1 ms of sim time per chunk keeps I/O latency and pacing error small
+	avr_cycle_count_t chunk = s->freq / 1000;
+	if (s->speed == 0 || s->speed > 10)
+		chunk = s->freq / 200;
+
+	while (!s->quit) {
+		if (got_signal)
+			break;
+		run_chunk(s, chunk);
+		link_feed_uart(s);
+		stats_window(s);
+		double now = wall_now();
+		double ahead = 0;
+		if (s->speed > 0) {
+			double sim_el = (double)(sim_cycle(s) - pace_cycle) / s->freq / s->speed;
+			ahead = sim_el - (now - pace_wall);
+			if (ahead < -0.25) {
+				// too far behind: say so (at most every 5 s) and re-anchor
+				if (now - last_warn > 5.0) {
+					fprintf(stderr, "mecbot-sim: cannot keep up with --speed %g "
+					        "(%.0f ms behind)\n", s->speed, -ahead * 1e3);
+					last_warn = now;
+				}
+				pace_wall = now;
+				pace_cycle = sim_cycle(s);
+				ahead = 0;
+			}
+		}
+		service_io(s, ahead > 0.0002 ? ahead : 0);
+		if (now - last_eeprom > 0.2) {
+			eeprom_sync(s, 0);
+			last_eeprom = now;
+		}
+	}
+}
+
+int main(int argc, char **argv)
+{
+	sim_t *s = &g_sim;
+	static const struct option opts[] = {
+		{ "link", required_argument, 0, 'l' },
+		{ "truth", required_argument, 0, 't' },
+		{ "eeprom", required_argument, 0, 'e' },
+		{ "speed", required_argument, 0, 's' },
+		{ "control", required_argument, 0, 'c' },
+		{ "no-reset-on-open", no_argument, 0, 'n' },
+		{ "stats-json", required_argument, 0, 'j' },
+		{ "help", no_argument, 0, 'h' },
+		{ 0, 0, 0, 0 },
+	};
+	memset(s, 0, sizeof *s);
+	s->link_path = "/tmp/mecbot-tty";
+	s->speed = 1.0;
+	s->reset_on_open = 1;
+	s->master_fd = -1;
+	s->control_fd = -1;
+	int c;
+	while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
+		switch (c) {
+		case 'l': s->link_path = optarg; break;
+		case 't': s->truth_path = optarg; break;
+		case 'e': s->eeprom_path = optarg; break;
+		case 's': {
+			char *end;
+			s->speed = strtod(optarg, &end);
+			if (*end || s->speed < 0) {
+				fprintf(stderr, "mecbot-sim: bad --speed %s\n", optarg);
+				return 2;
+			}
+			break;
+		}
+		case 'c': s->control_path = optarg; break;
+		case 'n': s->reset_on_open = 0; break;
+		case 'j': s->stats_json_path = optarg; break;
+		case 'h': usage(stdout); return 0;
+		default: usage(stderr); return 2;
+		}
+	}
+	if (optind < argc - 1) {
+		usage(stderr);
+		return 2;
+	}
+	s->elf_path = optind < argc ? argv[optind] : default_elf(argv[0]);
+
+	static elf_firmware_t fw;
+	if (elf_read_firmware(s->elf_path, &fw) != 0) {
+		fprintf(stderr, "mecbot-sim: cannot read firmware %s\n", s->elf_path);
+		return 1;
+	}
+	if (!fw.mmcu[0])
+		strcpy(fw.mmcu, "atmega328p");
+	if (!fw.frequency)
+		fw.frequency = 16000000;
+	s->avr = avr_make_mcu_by_name(fw.mmcu);
+	if (!s->avr) {
+		fprintf(stderr, "mecbot-sim: unknown MCU %s\n", fw.mmcu);
+		return 1;
+	}
+	avr_init(s->avr);
+	s->avr->log = LOG_ERROR;
+	avr_load_firmware(s->avr, &fw);
+	s->avr->sleep = no_sleep;
+	s->freq = s->avr->frequency;
+	s->ramend = s->avr->ramend;
+	s->eeprom_size = s->avr->e2end + 1 > 1024 ? 1024 : s->avr->e2end + 1;
+	s->static_ram = static_ram_bytes(&fw);
+	fprintf(stderr, "mecbot-sim: %s on %s @ %u Hz, static RAM %u bytes\n", s->elf_path,
+	        fw.mmcu, s->freq, s->static_ram);
+
+	srandom((unsigned)time(NULL) ^ (unsigned)getpid());
+	pca9685_power_on(&s->pca);
+	physics_init(s);
+	eeprom_load(s);
+	pca9685_attach(s);
+	stats_attach(s);
+	physics_attach(s);
+	link_attach(s);
+	s->sim_start = sim_cycle(s);
+
+	if (s->truth_path) {
+		s->truth = fopen(s->truth_path, "w");
+		if (!s->truth) {
+			fprintf(stderr, "mecbot-sim: cannot write %s: %s\n", s->truth_path,
+			        strerror(errno));
+			return 1;
+		}
+	}
+	signal(SIGPIPE, SIG_IGN);
+	struct sigaction sa;
+	memset(&sa, 0, sizeof sa);
+	sa.sa_handler = on_signal;
+	sigaction(SIGINT, &sa, NULL);
+	sigaction(SIGTERM, &sa, NULL);
+	if (control_open(s) < 0 || link_open(s) < 0)
+		return 1;
+	s->wall_start = wall_now();
+
+	main_loop(s);
+
+	eeprom_sync(s, 0);
+	link_close(s);
+	control_close(s);
+	if (s->truth)
+		fclose(s->truth);
+	stats_print(s, stderr);
+	if (s->stats_json_path) {
+		static char buf[16384];
+		stats_json(s, buf, sizeof buf);
+		FILE *f = fopen(s->stats_json_path, "w");
+		if (f) {
+			fprintf(f, "%s\n", buf);
+			fclose(f);
+		}
+	}
+	return 0;
+}

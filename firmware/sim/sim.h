@@ -1,0 +1,186 @@
+// mecbot-sim: the real firmware ELF in simavr, with a PCA9685, four DC motors,
+// four quadrature encoders and a mecanum body around it. Shared state of all
+// the simulator's modules (single-threaded: everything runs in the main loop).
+#ifndef MECBOT_SIM_H
+#define MECBOT_SIM_H
+
+#include <stdint.h>
+#include <poll.h>
+#include <stdio.h>
+
+#include <simavr/sim_avr.h>
+
+#include "../mecbot/src/config.h"
+
+#define SIM_MAX_VECTORS 32
+
+/* ---- PCA9685 ---------------------------------------------------------- */
+typedef struct pca9685_t {
+	uint8_t regs[256];
+	uint8_t pointer;      // register pointer (auto-increments when MODE1.AI)
+	int selected;         // addressed by the current transaction
+	int byte_index;       // data bytes seen in the current write transaction
+	int nack_all;         // fault injection: "i2c off"
+	int warned_no_ai;     // warned once about multi-byte writes without AI
+	uint32_t transactions;
+	uint32_t nacked;
+} pca9685_t;
+
+/* ---- One motor + its encoder, shaft sign --------------------------------- */
+enum drive_mode { DRIVE_COAST = 0, DRIVE_FORWARD, DRIVE_REVERSE, DRIVE_BRAKE };
+
+typedef struct wheel_t {
+	// parameters
+	double max_rate;      // shaft ticks/s at PWM 255
+	double dead_zone;     // PWM below (or at) which the shaft does not turn
+	int sign;             // +1, or -1 for a mirrored (right-side) wheel
+	// encoder pin map
+	char port;
+	uint8_t bit_a, bit_b;
+	// state
+	double duty;          // signed PWM equivalent -255..255, shaft sign
+	int mode;
+	int stalled;
+	double rate;          // true shaft ticks/s
+	double pos;           // continuous shaft position in ticks at pos_cycle
+	avr_cycle_count_t pos_cycle;
+	int64_t count;        // edges emitted (shaft sign) == floor(pos)
+	uint64_t edges;       // total edges emitted
+} wheel_t;
+
+/* ---- Measurements ------------------------------------------------------ */
+typedef struct stats_t {
+	avr_cycle_count_t start_cycle;     // cycle (absolute sim cycles) stats began
+	uint64_t isr_cycles[SIM_MAX_VECTORS];
+	uint64_t isr_calls[SIM_MAX_VECTORS];
+	uint64_t sleep_cycles;
+	// windowed encoder-ISR share (1 s of sim time)
+	avr_cycle_count_t window_start;
+	uint64_t window_enc_cycles;
+	uint64_t window_edges;
+	double enc_share_peak;             // highest 1 s window share
+	double enc_share_peak_edges_per_s; // edges/s in that window
+	// heartbeat / control period
+	avr_cycle_count_t last_toggle;
+	int have_toggle;
+	uint64_t periods;
+	double period_mean, period_m2, period_min, period_max; // seconds (Welford)
+	uint64_t periods_out_of_tol;       // outside 20 ms +- 0.5 ms
+	// stack
+	uint16_t min_sp;
+	// UART
+	uint64_t rx_bytes;   // host -> firmware (delivered to the UART)
+	uint64_t tx_bytes;   // firmware -> host (written by the firmware)
+	uint64_t rx_dropped, tx_dropped, rx_corrupted, tx_corrupted;
+	uint64_t tx_discarded_no_host;
+} stats_t;
+
+/* ---- The whole simulator ------------------------------------------------ */
+typedef struct sim_t {
+	avr_t *avr;
+	const char *elf_path;
+	uint32_t freq;
+	uint32_t static_ram;     // .data + .bss bytes
+	uint16_t ramend;
+	// cycles: avr->cycle may restart on reset, so keep a base
+	avr_cycle_count_t cycle_base;
+
+	// options
+	const char *link_path;
+	const char *truth_path;
+	const char *eeprom_path;
+	const char *control_path;
+	const char *stats_json_path;
+	double speed;            // 1 = real time, 0 = flat out
+	int reset_on_open;
+
+	// link
+	int master_fd;           // -1 while unplugged
+	char pty_name[128];
+	int host_open;           // a host has the slave end open
+	double replug_at;        // wall time to re-create the pty (unplugged)
+	uint8_t host_rx[4096];   // host -> firmware, waiting for the UART
+	int host_rx_len;
+	uint8_t host_tx[65536];  // firmware -> host, waiting for the pty
+	int host_tx_len;
+	int uart_xoff;
+	double rx_credit;        // bytes the baud rate allows us to feed now
+	avr_cycle_count_t rx_credit_cycle;
+	double noise_rate, drop_rate;
+
+	// devices
+	pca9685_t pca;
+	wheel_t wheel[WHEEL_COUNT];
+	uint8_t ext_mask[3], ext_value[3];  // per port B, C, D: encoder pin levels
+	double slip;
+
+	// body (true pose, world frame; SI units)
+	double x, y, theta, vx, vy, wz;
+	FILE *truth;
+	avr_cycle_count_t next_truth_cycle;
+
+	// eeprom
+	uint8_t eeprom[1024];
+	uint8_t eeprom_saved[1024];
+	int eeprom_size;
+
+	// control socket
+	int control_fd;
+	int client_fd[8];
+	char client_buf[8][512];
+	int client_len[8];
+
+	stats_t stats;
+	int quit;
+	double wall_start;
+	avr_cycle_count_t sim_start;
+} sim_t;
+
+extern sim_t g_sim;
+
+/* time */
+double wall_now(void);
+avr_cycle_count_t sim_cycle(sim_t *s);       // absolute, monotonic across resets
+double sim_seconds(sim_t *s);
+
+/* pca9685.c */
+void pca9685_attach(sim_t *s);
+void pca9685_power_on(pca9685_t *p);
+// per motor: signed PWM-equivalent duty (shaft sign) and drive mode
+void pca9685_motor_output(const pca9685_t *p, int wheel, double *duty, int *mode);
+
+/* physics.c */
+void physics_init(sim_t *s);
+void physics_attach(sim_t *s);               // after init and after every reset
+void physics_set_stall(sim_t *s, int wheel, int on);
+int truth_json(sim_t *s, char *buf, int len);
+
+/* link.c */
+int link_open(sim_t *s);
+void link_close(sim_t *s);
+void link_attach(sim_t *s);                  // after init (UART irqs, flags)
+void link_poll_fds(sim_t *s, struct pollfd *fds, int *n);
+void link_service(sim_t *s, struct pollfd *fds, int n);
+void link_feed_uart(sim_t *s);
+void link_unplug(sim_t *s, double seconds);
+
+/* control.c */
+int control_open(sim_t *s);
+void control_close(sim_t *s);
+void control_poll_fds(sim_t *s, struct pollfd *fds, int *n);
+void control_service(sim_t *s, struct pollfd *fds, int n);
+
+/* stats.c */
+void stats_attach(sim_t *s);
+void stats_reset_mcu(sim_t *s);
+void stats_step(sim_t *s, int vector_before, avr_cycle_count_t cycles, int sleeping);
+void stats_edge(sim_t *s);
+void stats_window(sim_t *s);
+int stats_json(sim_t *s, char *buf, int len);
+void stats_print(sim_t *s, FILE *f);
+
+/* main.c */
+void sim_reset_mcu(sim_t *s, int power_cycle);
+void eeprom_sync(sim_t *s, int force);
+
+#endif
