@@ -1,12 +1,13 @@
 // Settings record: CRC, blank/corrupt/old records fall back to defaults,
-// valid round trip. Uses only the port storage calls, so it runs against
-// whatever fake port the test binary links.
+// valid round trip, EEPROM wear. Storage goes through the port calls; the
+// fake port's write counter checks that unchanged bytes are not rewritten.
 #include <gtest/gtest.h>
 #include <cstring>
 
 #include "config.h"
 #include "core/port.h"
 #include "core/settings.h"
+#include "fake_port.h"
 
 namespace {
 
@@ -185,4 +186,29 @@ TEST(Settings, SaveOverwritesAnOlderRecord) {
   Calibration loaded = garbage();
   EXPECT_EQ(settings_load(loaded), SETTINGS_LOADED);
   expect_equal(loaded, next);
+}
+
+TEST(Settings, SaveWritesOnlyChangedBytes) {
+  fake::reset();
+  settings_save(sample());
+  // Blank EEPROM: every byte differs except dead_zone[RR] = 255 = erased 0xFF.
+  EXPECT_EQ(fake::state.eeprom_writes, SETTINGS_RECORD_SIZE - 1);
+  fake::state.eeprom_writes = 0;
+  settings_save(sample());
+  EXPECT_EQ(fake::state.eeprom_writes, 0);
+  Calibration next = sample();
+  next.dead_zone[1] = 42; // one payload byte + up to two CRC bytes
+  settings_save(next);
+  EXPECT_GE(fake::state.eeprom_writes, 1);
+  EXPECT_LE(fake::state.eeprom_writes, 3);
+  Calibration loaded = garbage();
+  EXPECT_EQ(settings_load(loaded), SETTINGS_LOADED);
+  expect_equal(loaded, next);
+}
+
+TEST(Settings, FakeEepromStartsBlank) {
+  fake::reset();
+  Calibration cal = garbage();
+  EXPECT_EQ(settings_load(cal), SETTINGS_BLANK);
+  expect_defaults(cal);
 }
