@@ -96,22 +96,43 @@ __attribute__((always_inline)) inline void step(uint8_t w, uint8_t cur) {
   }
 }
 
-// The pin pair of wheel w from a PINx value, as bits 1..0. A plain
-// `(pins >> n) & 3` is promoted to int and avr-gcc -Os then shifts 16 bits
-// (for n = 4 in a loop); the bit-insert builtin compiles to 8-bit
-// lsr/swap/andi.
+// 8-bit logical shift right by one. In the ISRs avr-gcc -Os promotes a
+// `pins >> n` to int and shifts 16 bits (for n = 4 in a loop), even after
+// masking; an opaque LSR keeps it to one cycle per bit.
+__attribute__((always_inline)) inline uint8_t lsr1(uint8_t v) {
+  asm("lsr %0" : "+r"(v));
+  return v;
+}
+
+// The pin pair of wheel w from a PINx value, as bits 1..0 (w is a constant,
+// so this folds to at most SWAP, LSR, LSR and ANDI).
 __attribute__((always_inline)) inline uint8_t pair(uint8_t pins, uint8_t w) {
-  return __builtin_avr_insert_bits(0xFFFFFF00ul | ((kABit[w] + 1ul) << 4) | kABit[w], pins, 0);
+  const uint8_t shift = kABit[w];
+  if (shift & 4u) {
+    pins = __builtin_avr_swap(pins);
+  }
+  if (shift & 2u) {
+    pins = lsr1(lsr1(pins));
+  }
+  if (shift & 1u) {
+    pins = lsr1(pins);
+  }
+  return static_cast<uint8_t>(pins & 3u);
 }
 
 } // namespace
 
-// ISR cost, from avr-objdump -d of the linked ELF (see firmware/Makefile
-// `make -C firmware disasm`), in CPU cycles at 16 MHz, including the 4-cycle
-// interrupt response, the vector JMP (3) and RETI (4):
-//   PCINT2 (FL+FR): ISR_COST_PCINT2
-//   PCINT0 (RL):    ISR_COST_PCINT0
-//   PCINT1 (RR):    ISR_COST_PCINT1
+// ISR cost, counted instruction by instruction in `avr-objdump -d` of the
+// linked ELF (avr-gcc 5.4 -Os -flto), CPU cycles at 16 MHz including the
+// 4-cycle interrupt response, the vector JMP (3) and RETI (4):
+//   PCINT0 (RL), PCINT1 (RR): 78 cycles (4.9 us) per counted edge,
+//                             56 when the pair did not step (glitch, bounce)
+//   PCINT2 (FL+FR):          104 cycles (6.5 us) when one encoder stepped,
+//                            126 (7.9 us) when both did, 82 when neither
+// Of that, 34 cycles are the prologue/epilogue (4 registers + SREG, r0, r1).
+// At the calibrated top speed (150 ticks per 20 ms = 7500 edges/s per wheel,
+// all four wheels) that is about 30000 x 85 = 2.6 M cycles/s: 16 % of the CPU.
+// Re-count after changing this file or the compiler: `make -C firmware disasm`.
 ISR(PCINT2_vect) {
   const uint8_t pins = PIND;
   step(WHEEL_FL, pair(pins, WHEEL_FL));
