@@ -1,0 +1,143 @@
+"""Start and steer the simulated robot (firmware/build/mecbot-sim) from Python.
+
+Used by the demo, the integration tests, the benchmarks and the soak run. The
+simulator runs the real firmware ELF in simavr and serves its UART on a
+pseudo-terminal; this class only starts it, talks to its control socket and
+reads its ground truth. ROS-free.
+"""
+
+import json
+import os
+import pathlib
+import socket
+import subprocess
+import tempfile
+import time
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+DEFAULT_BINARY = REPO / 'firmware' / 'build' / 'mecbot-sim'
+DEFAULT_ELF = REPO / 'firmware' / 'build' / 'mecbot.elf'
+
+
+class SimulatorError(RuntimeError):
+    """The simulator could not be started or did not answer."""
+
+
+class SimulatedRobot:
+    """One running mecbot-sim process with its pty link, truth file and control socket."""
+
+    def __init__(self, workdir=None, speed=1.0, reset_on_open=True, eeprom=None,
+                 binary=DEFAULT_BINARY, elf=DEFAULT_ELF, extra_args=()):
+        """Prepare (not start) a simulator whose files live in workdir (a temp dir if None)."""
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix='mecbot-sim-')
+            workdir = self._tmp.name
+        self.workdir = pathlib.Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.link = str(self.workdir / 'tty')
+        self.truth_path = self.workdir / 'truth.jsonl'
+        self.control_path = str(self.workdir / 'control.sock')
+        self.stats_path = self.workdir / 'stats.json'
+        self.eeprom = str(eeprom or self.workdir / 'eeprom.bin')
+        self.stderr_path = self.workdir / 'sim.stderr'
+        self.args = [str(binary), '--link', self.link, '--truth', str(self.truth_path),
+                     '--eeprom', self.eeprom, '--speed', str(speed),
+                     '--control', self.control_path, '--stats-json', str(self.stats_path)]
+        if not reset_on_open:
+            self.args.append('--no-reset-on-open')
+        self.args += list(extra_args) + [str(elf)]
+        self.process = None
+
+    def start(self, timeout=10.0):
+        """Start the process and wait until its link and control socket exist."""
+        if not pathlib.Path(self.args[0]).exists():
+            raise SimulatorError('%s not built: run `make sim`' % self.args[0])
+        self._stderr = open(self.stderr_path, 'wb')
+        self.process = subprocess.Popen(self.args, stdout=subprocess.DEVNULL,
+                                        stderr=self._stderr, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise SimulatorError('simulator exited: %s' % self.stderr())
+            if os.path.exists(self.link) and os.path.exists(self.control_path):
+                return self
+            time.sleep(0.02)
+        self.stop()
+        raise SimulatorError('simulator did not come up: %s' % self.stderr())
+
+    def stderr(self):
+        """Return what the simulator printed on stderr so far."""
+        try:
+            return self.stderr_path.read_text(errors='replace')
+        except OSError:
+            return ''
+
+    def control(self, line, timeout=5.0):
+        """Send one control-socket command; return its reply line (raise on 'error')."""
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+            sock.settimeout(timeout)
+            sock.connect(self.control_path)
+            sock.sendall(line.encode() + b'\n')
+            reply = b''
+            while not reply.endswith(b'\n'):
+                chunk = sock.recv(65536)
+                if not chunk:
+                    break
+                reply += chunk
+        text = reply.decode(errors='replace').strip()
+        if text.startswith('error'):
+            raise SimulatorError('%s -> %s' % (line, text))
+        return text
+
+    def _json_reply(self, command):
+        text = self.control(command)
+        return json.loads(text[text.index('{'):])
+
+    def truth(self):
+        """Return the current ground truth (pose, wheel counts) as a dict."""
+        return self._json_reply('truth')
+
+    def stats(self):
+        """Return the simulator's firmware measurements as a dict."""
+        return self._json_reply('stats')
+
+    def truth_log(self):
+        """Return every ground-truth record written so far (list of dicts)."""
+        records = []
+        try:
+            with open(self.truth_path) as f:
+                for line in f:
+                    if line.endswith('\n'):
+                        records.append(json.loads(line))
+        except FileNotFoundError:
+            pass
+        return records
+
+    def stop(self):
+        """Stop the simulator (SIGTERM, then SIGKILL) and close its files."""
+        if self.process is not None and self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        if getattr(self, '_stderr', None):
+            self._stderr.close()
+            self._stderr = None
+
+    def cleanup(self):
+        """Stop and remove the temporary directory (when this object made it)."""
+        self.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self):
+        """Start on entering a with block."""
+        return self.start()
+
+    def __exit__(self, *exc):
+        """Stop and clean up on leaving it."""
+        self.cleanup()
