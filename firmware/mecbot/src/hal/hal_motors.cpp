@@ -57,7 +57,7 @@ constexpr int16_t kUnknown = INT16_MIN; // cache value that no pwm equals
 // Runtime copy in flash: a const array indexed at run time would sit in RAM.
 const uint8_t kChannelsFlash[WHEEL_COUNT][3] PROGMEM = MOTOR_CHANNELS;
 
-int16_t g_last_pwm[WHEEL_COUNT] = {kUnknown, kUnknown, kUnknown, kUnknown};
+int16_t g_last_pwm[WHEEL_COUNT]; // set to kUnknown by configure_chip(), run first in init
 bool g_configured = false; // false after any failed transfer: re-run the chip setup
 
 bool write_register(uint8_t reg, uint8_t value) {
@@ -78,6 +78,11 @@ bool configure_chip() {
   if (g_configured) {
     delayMicroseconds(500);
     g_configured = write_register(kRegMode1, kMode1Restart | kMode1AutoIncrement);
+  }
+  // The chip may have lost power (its channels then read "full off"), so no
+  // cached motor value can be trusted any more: rewrite each on its next set.
+  for (uint8_t w = 0; w < WHEEL_COUNT; ++w) {
+    g_last_pwm[w] = kUnknown;
   }
   return g_configured;
 }
