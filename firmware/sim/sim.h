@@ -65,6 +65,7 @@ typedef struct stats_t {
 	int have_toggle;
 	uint64_t periods;
 	double period_mean, period_m2, period_min, period_max; // seconds (Welford)
+	double period_max_at, period_min_at; // sim seconds of the extreme periods
 	uint64_t periods_out_of_tol;       // outside 20 ms +- 0.5 ms
 	// stack
 	uint16_t min_sp;

@@ -39,10 +39,14 @@ static void heartbeat_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 		double d = p - st->period_mean;
 		st->period_mean += d / st->periods;
 		st->period_m2 += d * (p - st->period_mean);
-		if (st->periods == 1 || p < st->period_min)
+		if (st->periods == 1 || p < st->period_min) {
 			st->period_min = p;
-		if (st->periods == 1 || p > st->period_max)
+			st->period_min_at = sim_seconds(s);
+		}
+		if (st->periods == 1 || p > st->period_max) {
 			st->period_max = p;
+			st->period_max_at = sim_seconds(s);
+		}
 		if (fabs(p - HEARTBEAT_NOMINAL_S) > HEARTBEAT_TOL_S)
 			st->periods_out_of_tol++;
 	}
@@ -149,10 +153,12 @@ int stats_json(sim_t *s, char *buf, int len)
 	              edges ? (double)enc_cycles / edges : 0.0);
 	n += snprintf(buf + n, len - n,
 	              "\"control_period_ms\": {\"count\": %llu, \"mean\": %.4f, \"min\": %.4f, "
-	              "\"max\": %.4f, \"stddev\": %.4f, \"out_of_tolerance\": %llu}, ",
+	              "\"max\": %.4f, \"stddev\": %.4f, \"out_of_tolerance\": %llu, "
+	              "\"min_at_s\": %.3f, \"max_at_s\": %.3f}, ",
 	              (unsigned long long)st->periods, st->period_mean * 1e3,
 	              st->period_min * 1e3, st->period_max * 1e3, stddev * 1e3,
-	              (unsigned long long)st->periods_out_of_tol);
+	              (unsigned long long)st->periods_out_of_tol, st->period_min_at,
+	              st->period_max_at);
 	n += snprintf(buf + n, len - n,
 	              "\"min_sp\": %u, \"stack_bytes\": %d, \"static_bytes\": %u, "
 	              "\"peak_ram_bytes\": %d, ",
@@ -205,10 +211,11 @@ void stats_print(sim_t *s, FILE *f)
 	        100.0 * ENC_SHARE_TARGET, edges ? (double)enc / edges : 0.0,
 	        (unsigned long long)edges);
 	double stddev = st->periods > 1 ? sqrt(st->period_m2 / (st->periods - 1)) : 0.0;
-	fprintf(f, "  control period (heartbeat PB5): n=%llu mean %.4f ms min %.4f max %.4f "
-	        "stddev %.4f ms, %llu outside 20 +- 0.5 ms\n",
+	fprintf(f, "  control period (heartbeat PB5): n=%llu mean %.4f ms min %.4f (t=%.3f s) "
+	        "max %.4f (t=%.3f s) stddev %.4f ms, %llu outside 20 +- 0.5 ms\n",
 	        (unsigned long long)st->periods, st->period_mean * 1e3, st->period_min * 1e3,
-	        st->period_max * 1e3, stddev * 1e3, (unsigned long long)st->periods_out_of_tol);
+	        st->period_min_at, st->period_max * 1e3, st->period_max_at, stddev * 1e3,
+	        (unsigned long long)st->periods_out_of_tol);
 	int stack = st->min_sp == 0xFFFF ? 0 : (int)s->ramend - (int)st->min_sp;
 	fprintf(f, "  RAM: static %u + stack %d (min SP 0x%04x) = peak %d bytes (target <= %d)\n",
 	        s->static_ram, stack, st->min_sp, stack + (int)s->static_ram, PEAK_RAM_TARGET);
