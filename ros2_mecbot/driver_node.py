@@ -7,6 +7,7 @@ reset_odometry, 1 Hz diagnostics. All protocol knowledge lives in
 and the pose arithmetic in :mod:`ros2_mecbot.odometry`.
 """
 
+import dataclasses
 import math
 import sys
 import threading
@@ -177,7 +178,9 @@ class MecbotDriver(Node):
 
         self._link = SerialLink(p('port'), baud=p('baud'), on_event=self._on_event,
                                 on_state=self._on_link_state,
-                                reconnect_interval=p('reconnect_interval'))
+                                reconnect_interval=p('reconnect_interval'),
+                                logger=self.get_logger())
+        self._link.start()
         self.get_logger().info('mecbot driver on %s at %d baud (odometry from %s)'
                                % (p('port'), p('baud'), self._odom_source))
 
@@ -353,7 +356,6 @@ class MecbotDriver(Node):
             self._odom.clear_twist()
             self._wheels.reset_counts()
             self._enc_odom.reset_counts()
-        self.get_logger().warning('firmware (re)booted: READY')
 
     def _on_calib_loaded(self, event):
         with self._lock:
@@ -400,12 +402,14 @@ class MecbotDriver(Node):
     }
 
     def _on_link_state(self, state):
+        # The link logs its own transitions; a 'firmware_reset' notice is handled by
+        # the READY event handler.
+        if state == 'firmware_reset':
+            return
         with self._lock:
             self._link_state = state
             if state == 'disconnected':
                 self._fw_state = FW_UNKNOWN
-        log = self.get_logger().warning if state == 'disconnected' else self.get_logger().info
-        log('serial link %s' % state)
 
     # ---- publishing ------------------------------------------------------------
 
@@ -471,9 +475,10 @@ class MecbotDriver(Node):
                 'calibration': str(self._calibration) or 'unknown',
                 'ODOM rate (Hz, 5 s)': '%.1f' % odom_rate,
             }
-            values.update({k.replace('_', ' '): str(v) for k, v in self._stats.items()})
+            counters = dict(self._stats)
             level, message = self._diagnostic_level()
-        values.update({k.replace('_', ' '): str(v) for k, v in self._link.counters().items()})
+        counters.update(dataclasses.asdict(self._link.stats))
+        values.update({k.replace('_', ' '): str(v) for k, v in counters.items()})
         status = DiagnosticStatus(level=level, name='%s: serial link and firmware'
                                   % self.get_fully_qualified_name(),
                                   message=message, hardware_id=self._param('port'))
@@ -492,17 +497,6 @@ class MecbotDriver(Node):
         return DiagnosticStatus.OK, 'firmware %s' % self._fw_state
 
     # ---- services ----------------------------------------------------------
-
-    def _wait_for(self, predicate, timeout):
-        waiter = _ReplyWaiter(predicate)
-        with self._lock:
-            self._waiters.append(waiter)
-        try:
-            yield waiter
-            waiter.event.wait(timeout)
-        finally:
-            with self._lock:
-                self._waiters.remove(waiter)
 
     def _request(self, line, predicate, timeout):
         """Send a line and wait for the first event matching predicate (or None)."""

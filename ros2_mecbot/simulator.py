@@ -95,7 +95,7 @@ class SimulatedRobot:
         return json.loads(text[text.index('{'):])
 
     def truth(self):
-        """Return the current ground truth (pose, wheel counts) as a dict."""
+        """Return the current pose and wheel counts of the simulated robot."""
         return self._json_reply('truth')
 
     def stats(self):
