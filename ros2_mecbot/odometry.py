@@ -32,7 +32,7 @@ import math
 from typing import Sequence
 
 from .protocol import (
-    ENCODER_CPR, KINEMATIC_K_M, ODOM_PERIOD_S, TICKS_PER_METER, Enc, Odom, mecanum_forward,
+    Enc, ENCODER_CPR, KINEMATIC_K_M, mecanum_forward, Odom, ODOM_PERIOD_S, TICKS_PER_METER,
     wire_to_twist,
 )
 

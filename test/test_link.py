@@ -1,0 +1,403 @@
+"""Tests for ros2_mecbot.link over a pseudo-terminal with a scripted fake peer.
+
+The peer here only exercises the link's mechanics (handshake, reconnect,
+coalescing, callback isolation); the real firmware is tested in the simulator.
+"""
+
+import os
+import select
+import threading
+import time
+import tty
+
+import pytest
+
+from ros2_mecbot import protocol as p
+from ros2_mecbot.link import SerialLink
+
+
+def wait_for(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+class FakePeer:
+    """The master side of a pty, answering STOP with DONE (if enabled)."""
+
+    def __init__(self, link_path, answer_stop=True):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.link_path = link_path
+        if os.path.lexists(link_path):
+            os.remove(link_path)
+        os.symlink(os.ttyname(self.slave), link_path)
+        self.answer_stop = answer_stop
+        self.received = []
+        self._buffer = b''
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master], [], [], 0.02)
+            if not ready:
+                continue
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:
+                time.sleep(0.02)
+                continue
+            self._buffer += data
+            while b'\n' in self._buffer:
+                line, self._buffer = self._buffer.split(b'\n', 1)
+                self.received.append(line.decode())
+                self._respond(line.decode())
+
+    def _respond(self, line):
+        if line == 'STOP' and self.answer_stop:
+            self.write('DONE')
+
+    def write(self, *lines):
+        data = ''.join(line + '\r\n' for line in lines).encode()
+        os.write(self.master, data)
+
+    def write_raw(self, data):
+        os.write(self.master, data)
+
+    def unplug(self):
+        """Close both ends and remove the path, like a USB device vanishing."""
+        self._stop.set()
+        self._thread.join(2)
+        os.remove(self.link_path)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.fixture
+def port_path(tmp_path):
+    return str(tmp_path / 'ttyMECBOT')
+
+
+class Recorder:
+    def __init__(self):
+        self.events = []
+        self.states = []
+
+    def on_event(self, event):
+        self.events.append(event)
+
+    def on_state(self, state):
+        self.states.append(state)
+
+
+def make_link(path, rec, **kwargs):
+    kwargs.setdefault('reconnect_interval', 0.1)
+    kwargs.setdefault('handshake_timeout', 0.3)
+    return SerialLink(path, on_event=rec.on_event, on_state=rec.on_state, **kwargs)
+
+
+def test_handshake_and_events(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        assert not link.send(p.stop())  # not started: disconnected
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        assert peer.received[0] == 'STOP'
+        assert rec.states == ['connected']
+        peer.write('ENC,FL:1,FR:2,RL:3,RR:4,t_us:5', 'garbage!', 'ODOM,1,2,3')
+        peer.write_raw(b'OK\r')
+        assert wait_for(lambda: len(rec.events) >= 5)
+        assert rec.events[0] == p.Done()
+        assert rec.events[1:] == [p.Enc(1, 2, 3, 4, 5), p.Unrecognised('garbage!'),
+                                  p.Odom(1, 2, 3), p.Ok()]
+        assert link.send(p.vel(100, 0, 0))
+        assert wait_for(lambda: 'VEL,100,0,0' in peer.received)
+        stats = link.stats
+        assert stats.lines == 5 and stats.unrecognised == 1
+        assert stats.bytes_out == len(b'STOP\nVEL,100,0,0\n')
+        assert stats.bytes_in > 0 and stats.reconnects == 0
+    finally:
+        link.close()
+        peer.unplug()
+    assert rec.states[-1] == 'disconnected'
+    assert not link.send(p.stop())
+
+
+def test_handshake_waits_through_boot_banner(port_path):
+    peer = FakePeer(port_path, answer_stop=False)
+    rec = Recorder()
+    link = make_link(port_path, rec, handshake_timeout=2.0)
+    try:
+        link.start()
+        assert wait_for(lambda: peer.received == ['STOP'])
+        # The board was booting: it prints its banner, then answers the resent STOP.
+        peer.answer_stop = True
+        peer.write('CALIB,defaults', 'READY', 'ENC_RESET', 'Robot initialized')
+        # Well before the 2 s handshake timeout: the banner itself triggers the resend.
+        assert wait_for(lambda: link.state == 'connected', timeout=1.0)
+        assert len(peer.received) >= 2 and peer.received[1] == 'STOP'
+        assert 'firmware_reset' in rec.states
+        assert rec.states[-1] == 'connected'
+        assert p.CalibDefaults() in rec.events and p.Ready() in rec.events
+        assert link.stats.firmware_resets == 1
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_unresponsive_then_alive(port_path):
+    peer = FakePeer(port_path, answer_stop=False)
+    rec = Recorder()
+    link = make_link(port_path, rec, handshake_timeout=0.1, handshake_attempts=2)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'unresponsive')
+        assert peer.received == ['STOP', 'STOP']
+        assert link.stats.handshake_failures == 1
+        assert link.send(p.read())  # writes still allowed
+        peer.write('DONE')
+        assert wait_for(lambda: link.state == 'connected')
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_ready_any_time_is_a_firmware_reset(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        peer.write('READY')
+        assert wait_for(lambda: 'firmware_reset' in rec.states)
+        assert link.state == 'connected'
+        assert wait_for(lambda: p.Ready() in rec.events)
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_reconnect_when_port_disappears_and_reappears(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        peer.unplug()
+        assert wait_for(lambda: link.state == 'disconnected')
+        assert not link.send(p.stop())
+        time.sleep(0.35)  # several failed reopen attempts while the path is gone
+        assert link.state == 'disconnected'
+        peer = FakePeer(port_path)  # a new pty behind the same path
+        assert wait_for(lambda: link.state == 'connected')
+        assert peer.received[0] == 'STOP'
+        assert rec.states == ['connected', 'disconnected', 'connected']
+        assert link.stats.reconnects == 1 and link.stats.disconnects == 1
+        assert link.send(p.vel(1, 2, 3))
+        assert wait_for(lambda: 'VEL,1,2,3' in peer.received)
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_path_repointed_to_other_device(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    other = None
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        other = FakePeer(port_path)  # same path, new pty; the old one stays open
+        assert wait_for(lambda: other.received[:1] == ['STOP'], timeout=3.0)
+        assert wait_for(lambda: link.state == 'connected')
+        assert link.stats.reconnects == 1
+    finally:
+        link.close()
+        peer._stop.set()
+        os.close(peer.master)
+        os.close(peer.slave)
+        if other is not None:
+            other.unplug()
+
+
+def test_starts_without_port_and_connects_later(port_path):
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    peer = None
+    try:
+        link.start()
+        assert wait_for(lambda: rec.states == ['disconnected'])
+        time.sleep(0.3)
+        assert rec.states == ['disconnected']  # reported once, not per retry
+        peer = FakePeer(port_path)
+        assert wait_for(lambda: link.state == 'connected')
+        assert link.stats.reconnects == 0
+    finally:
+        link.close()
+        if peer is not None:
+            peer.unplug()
+
+
+def test_callback_exceptions_do_not_kill_reader(port_path):
+    peer = FakePeer(port_path)
+    seen = []
+
+    def on_event(event):
+        seen.append(event)
+        raise RuntimeError('callback bug')
+
+    def on_state(state):
+        raise KeyError(state)
+
+    link = SerialLink(port_path, on_event=on_event, on_state=on_state,
+                      reconnect_interval=0.1, handshake_timeout=0.3)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        peer.write('OK', 'BUSY')
+        assert wait_for(lambda: len(seen) == 3)
+        assert link.stats.callback_errors >= 4  # 3 events + 1 state
+        assert link.send(p.stop())
+        assert wait_for(lambda: len(seen) == 4)  # DONE still arrives
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_overlong_lines_are_counted_and_skipped(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec, max_line=64)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        peer.write_raw(b'X' * 1000 + b'\r\nOK\r\n')
+        assert wait_for(lambda: p.Ok() in rec.events)
+        assert link.stats.overflowed == 1
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_send_never_raises_on_bad_input(port_path):
+    link = SerialLink(port_path)
+    assert link.send('STOP\n') is False
+    assert link.send_latest_velocity(None) is False
+
+
+def test_velocity_coalescing_newest_wins(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        port = link._serial
+        real_write = port.write
+        entered = threading.Event()
+        release = threading.Event()
+
+        def slow_write(data):
+            if data.startswith(b'VEL,1,'):
+                entered.set()
+                release.wait(2)
+            return real_write(data)
+
+        port.write = slow_write
+        first = threading.Thread(target=link.send_latest_velocity, args=(p.vel(1, 0, 0),))
+        first.start()
+        assert entered.wait(2)
+        for vx in range(2, 20):  # all while the first write is in progress
+            assert link.send_latest_velocity(p.vel(vx, 0, 0))
+        release.set()
+        first.join(2)
+        assert wait_for(lambda: 'VEL,19,0,0' in peer.received)
+        time.sleep(0.1)
+        vels = [line for line in peer.received if line.startswith('VEL')]
+        assert vels == ['VEL,1,0,0', 'VEL,19,0,0']
+        assert link.stats.velocity_coalesced == 17
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_stop_supersedes_pending_velocity(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+        port = link._serial
+        real_write = port.write
+        entered = threading.Event()
+        release = threading.Event()
+
+        def slow_write(data):
+            if data.startswith(b'VEL,1,'):
+                entered.set()
+                release.wait(2)
+            return real_write(data)
+
+        port.write = slow_write
+        first = threading.Thread(target=link.send_latest_velocity, args=(p.vel(1, 0, 0),))
+        first.start()
+        assert entered.wait(2)
+        assert link.send_latest_velocity(p.vel(5, 0, 0))  # pending
+        stopper = threading.Thread(target=link.send, args=(p.stop(),))
+        stopper.start()  # drops the pending VEL at once, then waits for the lock
+        time.sleep(0.1)
+        release.set()
+        first.join(2)
+        stopper.join(2)
+        assert wait_for(lambda: peer.received.count('STOP') == 2)
+        time.sleep(0.1)
+        assert peer.received[1:] == ['VEL,1,0,0', 'STOP']
+        assert link.stats.velocity_superseded == 1
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_write_error_triggers_reconnect(port_path):
+    peer = FakePeer(port_path)
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: link.state == 'connected')
+
+        def broken_write(data):
+            raise OSError(5, 'Input/output error')
+
+        link._serial.write = broken_write
+        assert link.send(p.stop()) is False
+        assert link.stats.write_errors == 1
+        assert wait_for(lambda: rec.states[-2:] == ['disconnected', 'connected'])
+        assert link.send(p.stop())
+    finally:
+        link.close()
+        peer.unplug()
+
+
+def test_close_joins_thread_quickly(port_path):
+    peer = FakePeer(port_path)
+    link = SerialLink(port_path, reconnect_interval=0.1, handshake_timeout=0.3)
+    link.start()
+    assert wait_for(lambda: link.state == 'connected')
+    thread = link._thread
+    started = time.monotonic()
+    link.close()
+    assert time.monotonic() - started < 1.0
+    assert not thread.is_alive()
+    peer.unplug()
