@@ -184,6 +184,16 @@ class MecbotDriver(Node):
         self.get_logger().info('mecbot driver on %s at %d baud (odometry from %s)'
                                % (p('port'), p('baud'), self._odom_source))
 
+    @property
+    def link_state(self):
+        """Return the serial link state ('connected', 'disconnected', ...)."""
+        return self._link_state
+
+    @property
+    def firmware_state(self):
+        """Return the firmware state as the driver tracks it from replies."""
+        return self._fw_state
+
     # ---- parameters -------------------------------------------------------
 
     def _param(self, name):
