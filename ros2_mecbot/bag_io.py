@@ -13,7 +13,7 @@ import time
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness
 from rosbags.interfaces import QosReliability, QosTime
-from rosbags.typesys import get_types_from_msg, Stores, get_typestore
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 
 #: Topics the driver publishes / listens to, recorded by default.
 DEFAULT_TOPICS = ('/odom', '/joint_states', '/tf', '/cmd_vel', '/diagnostics')

@@ -52,7 +52,7 @@ class BagRecorder(Node):
         self._wanted = [absolute_topic(t) for t in topics]
         self._typestore = jazzy_typestore()
         self._subs = {}
-        self._counts = {t: 0 for t in self._wanted}
+        self._counts = dict.fromkeys(self._wanted, 0)
         self._skipped = set()
         self._status_stream = status_stream
         self._discover()
@@ -97,7 +97,7 @@ class BagRecorder(Node):
             if published_hash != rihs01:
                 self.get_logger().warning(
                     f'{topic}: publisher hash {published_hash} differs from the Jazzy '
-                    f'definition {rihs01}; storing the publisher\'s')
+                    f"definition {rihs01}; storing the publisher's")
             rihs01 = published_hash
         profiles = [info.qos_profile for info in offered]
         connection = self._writer.add_connection(

@@ -28,7 +28,7 @@ needs_sim = pytest.mark.skipif(not DEFAULT_BINARY.exists(),
 
 @pytest.fixture
 def sim(tmp_path):
-    """A real-time simulated robot running the real firmware; yields SimulatedRobot."""
+    """Yield a real-time simulated robot (SimulatedRobot) running the real firmware."""
     if not DEFAULT_BINARY.exists():
         pytest.fail('firmware/build/mecbot-sim is missing: run `make sim` first')
     robot = SimulatedRobot(workdir=tmp_path / 'sim', speed=1.0)
@@ -88,7 +88,7 @@ class RosHarness:
 
 @pytest.fixture
 def ros():
-    """A RosHarness, shut down after the test."""
+    """Yield a RosHarness, shut down after the test."""
     harness = RosHarness()
     yield harness
     harness.close()
@@ -96,7 +96,7 @@ def ros():
 
 @pytest.fixture
 def driver(ros, sim):
-    """The driver node on the simulated robot's link, spinning in the harness."""
+    """Yield the driver node on the simulated robot's link, spinning in the harness."""
     from rclpy.parameter import Parameter
     from ros2_mecbot.driver_node import MecbotDriver
     node = MecbotDriver(context=ros.context,

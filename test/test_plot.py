@@ -109,7 +109,7 @@ def number(pattern, text):
 
 
 def check_png(path):
-    """The PNG is big enough and not blank."""
+    """Check that the PNG is big enough and not blank."""
     assert path.stat().st_size > 20_000
     pixels = image.imread(str(path))
     assert pixels.shape[0] >= 800 and pixels.shape[1] >= 1200

@@ -77,7 +77,7 @@ class TeleopOnPty:
                 return
             self.output += data
 
-    def type(self, keys):
+    def press(self, keys):
         """Type keys into the terminal."""
         os.write(self.master, keys.encode('latin-1'))
 
@@ -139,7 +139,7 @@ def twist_of(msg):
 
 def press_and_expect(node, teleop, received, key, expected, timeout=5.0):
     """Type one key and wait until the last message received equals ``expected``."""
-    teleop.type(key)
+    teleop.press(key)
     ok = spin_until(node, lambda: received and twist_of(received[-1]) == expected, timeout)
     assert ok, f'key {key!r}: wanted {expected}, last {received and twist_of(received[-1])}'
 
@@ -165,7 +165,7 @@ def test_keys_on_pty_publish_twists_and_zero_on_ctrl_c(ros_node):
         assert 6 <= len(repeats) <= 14
         assert all(twist_of(m) == (-0.22, -0.22, 0.0, 0.0) for m in repeats)
 
-        teleop.type('\x03')
+        teleop.press('\x03')
         assert teleop.wait() == 0
         assert spin_until(ros_node, lambda: twist_of(received[-1]) == (0.0,) * 4, 3.0)
         assert termios.tcgetattr(teleop.slave) == teleop.saved_mode
@@ -182,7 +182,7 @@ def test_stamped_and_key_timeout(ros_node):
         ['-p', 'stamped:=true', '-p', 'frame_id:=base_footprint', '-p', 'key_timeout:=0.5',
          '-p', 'speed:=0.5'])
     try:
-        teleop.type('i')
+        teleop.press('i')
         assert spin_until(ros_node, lambda: received and twist_of(received[-1])[0] == 0.5)
         pressed = time.monotonic()
         msg = received[-1]
@@ -191,7 +191,7 @@ def test_stamped_and_key_timeout(ros_node):
         assert abs(stamp - time.time()) < 5.0
         assert spin_until(ros_node, lambda: twist_of(received[-1]) == (0.0,) * 4, 3.0)
         assert time.monotonic() - pressed > 0.4
-        teleop.type('\x03')
+        teleop.press('\x03')
         assert teleop.wait() == 0
     finally:
         teleop.close()
