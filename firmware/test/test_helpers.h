@@ -3,6 +3,8 @@
 #define MECBOT_TEST_HELPERS_H
 
 #include <gtest/gtest.h>
+#include <climits>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -15,8 +17,13 @@ typedef std::vector<std::string> Lines;
 class Booted : public ::testing::Test {
 protected:
   void SetUp() override {
-    fake::reset();
+    boot();
+  }
+  // Boot at `start_us`, let the first poll print its idle ENC, drop the banner.
+  void boot(uint32_t start_us = 1000) {
+    fake::reset(start_us);
     app_init();
+    fake::run_us(500);
     fake::take_lines();
   }
   // Sends `text` and returns what the firmware printed in reply, at once.
@@ -55,3 +62,38 @@ inline Lines only(const Lines &lines, const std::string &prefix) {
 }
 
 #endif
+
+// Values of the "W:n" fields of a line, by wheel index (FL, FR, RL, RR);
+// fields that are missing stay at INT32_MIN.
+inline std::vector<int32_t> wheel_fields(const std::string &line) {
+  std::vector<int32_t> out(4, INT32_MIN);
+  const char *names[4] = {"FL:", "FR:", "RL:", "RR:"};
+  for (int w = 0; w < 4; ++w) {
+    // Only as a field (",FL:"), not as the TEST line's motor label.
+    size_t at = line.find(std::string(",") + names[w]);
+    if (at != std::string::npos) out[w] = int32_t(std::stol(line.substr(at + 4)));
+  }
+  return out;
+}
+
+// Order the wheel labels appear in, e.g. "FLRLRRFR".
+inline std::string wheel_order(const std::string &line) {
+  std::string order;
+  for (size_t i = 0; i + 3 < line.size(); ++i) {
+    if (line[i] == ',' && line[i + 3] == ':' && (line[i + 1] == 'F' || line[i + 1] == 'R')) {
+      order += line.substr(i + 1, 2);
+    }
+  }
+  return order;
+}
+
+// Comma-separated integer fields of "ODOM,a,b,c".
+inline std::vector<int32_t> odom_fields(const std::string &line) {
+  std::vector<int32_t> out;
+  size_t at = line.find(',');
+  while (at != std::string::npos) {
+    out.push_back(int32_t(std::stol(line.substr(at + 1))));
+    at = line.find(',', at + 1);
+  }
+  return out;
+}

@@ -58,9 +58,11 @@ bool due(uint32_t now, uint32_t deadline) { return int32_t(now - deadline) >= 0;
 void write_motor(uint8_t wheel, int16_t pwm, bool count_failure) {
   robot.pwm[wheel] = pwm;
   const bool ok = port_set_motor(wheel, pwm);
-  if (!count_failure) return;
+  // Once the limit is reached the count sticks (a later success does not
+  // hide the fault) until the fault is handled or STOP clears it.
+  if (!count_failure || robot.i2c_failures >= I2C_FAULT_LIMIT) return;
   if (ok) robot.i2c_failures = 0;
-  else if (robot.i2c_failures != 0xFF) ++robot.i2c_failures;
+  else ++robot.i2c_failures;
 }
 
 void brake_all() {

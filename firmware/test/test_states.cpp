@@ -1,0 +1,346 @@
+// State machine: every command in every state, BUSY rules, preemption reply
+// order, latched ERROR, telemetry per state, TMOTOR/TENC, I2C faults, READ,
+// heartbeat and clock wrap.
+#include "test_helpers.h"
+
+namespace {
+
+const Lines kBusy = {"BUSY"};
+const Lines kDone = {"DONE"};
+
+class States : public Booted {
+protected:
+  void enter_moving() { ASSERT_EQ(reply("FWD,100,17190\n").back(), "OK"); run(100); }
+  void enter_velocity() { ASSERT_EQ(reply("VEL,100,0,0\n"), Lines({"OK"})); run(40); }
+  void enter_calibrating() {
+    ASSERT_EQ(reply("CALIB\n"), Lines({"CALIB,start,phase:deadzone"}));
+    run(100);
+  }
+  void enter_tmotor() {
+    ASSERT_EQ(reply("TMOTOR,0,100\n"), Lines({"ENC_RESET", "TMOTOR,FL,pwm:100"}));
+    run(100);
+  }
+  void enter_tenc() { ASSERT_EQ(reply("TENC\n"), Lines({"ENC_RESET", "TENC,started"})); run(100); }
+  void enter_error() {
+    enter_velocity();
+    Lines got = without(run(300), {"ENC", "ODOM"});
+    ASSERT_EQ(got, Lines({"ERROR: Watchdog"}));
+    ASSERT_EQ(robot_state(), STATE_ERROR);
+  }
+  void expect_all_braked() {
+    for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0) << "wheel " << w;
+  }
+};
+
+const Lines kMoveReply = {"ENC_RESET", "MOVE cmd: dir=1 spd=100 ticks=1000", "OK"};
+
+TEST_F(States, StartsIdle) { EXPECT_EQ(robot_state(), STATE_IDLE); }
+
+TEST_F(States, IdleAcceptsEverything) {
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  EXPECT_EQ(reply("FWD,100,1000\n"), kMoveReply);
+  EXPECT_EQ(robot_state(), STATE_MOVING);
+  reply("STOP\n");
+  EXPECT_EQ(reply("VEL,10,0,0\n"), Lines({"OK"}));
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  reply("STOP\n");
+  EXPECT_EQ(reply("CALIB\n"), Lines({"CALIB,start,phase:deadzone"}));
+  EXPECT_EQ(robot_state(), STATE_CALIBRATING);
+  EXPECT_EQ(reply("STOP\n"), Lines({"CALIB,aborted", "DONE"}));
+  EXPECT_EQ(reply("TMOTOR,1,50\n"), Lines({"ENC_RESET", "TMOTOR,FR,pwm:50"}));
+  EXPECT_EQ(robot_state(), STATE_TESTING);
+  reply("STOP\n");
+  EXPECT_EQ(reply("TENC\n"), Lines({"ENC_RESET", "TENC,started"}));
+  EXPECT_EQ(robot_state(), STATE_TESTING);
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+}
+
+TEST_F(States, MovingIsPreemptedByMovesAndVel) {
+  enter_moving();
+  EXPECT_EQ(reply("CALIB\n"), kBusy);
+  EXPECT_EQ(reply("TMOTOR,1,50\n"), kBusy);
+  EXPECT_EQ(reply("TENC\n"), kBusy);
+  EXPECT_EQ(robot_state(), STATE_MOVING);
+  EXPECT_NE(fake::count(0), 0);
+  EXPECT_EQ(reply("FWD,100,1000\n"), Lines({"DONE", "ENC_RESET",
+                                            "MOVE cmd: dir=1 spd=100 ticks=1000", "OK"}));
+  EXPECT_EQ(fake::count(0), 0); // the new move starts from zeroed encoders
+  run(200);
+  const int32_t before = fake::count(0);
+  EXPECT_GT(before, 0);
+  EXPECT_EQ(reply("VEL,100,0,0\n"), Lines({"DONE", "OK"}));
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  EXPECT_GE(fake::count(0), before); // VEL never resets the encoders
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+}
+
+TEST_F(States, VelocityIsPreemptedByMovesAndVelIsSilent) {
+  enter_velocity();
+  EXPECT_TRUE(reply("VEL,50,0,0\n").empty());
+  EXPECT_TRUE(reply("VEL,0,0,0\n").empty());
+  EXPECT_EQ(reply("CALIB\n"), kBusy);
+  EXPECT_EQ(reply("TMOTOR,FL,50\n"), kBusy);
+  EXPECT_EQ(reply("TENC\n"), kBusy);
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  EXPECT_EQ(reply("FWD,100,1000\n"), Lines({"DONE", "ENC_RESET",
+                                            "MOVE cmd: dir=1 spd=100 ticks=1000", "OK"}));
+  EXPECT_EQ(robot_state(), STATE_MOVING);
+}
+
+TEST_F(States, CalibratingAnswersBusyToEverythingButStopAndRead) {
+  enter_calibrating();
+  for (const char *cmd : {"FWD,100,1000\n", "TURN,60,-5\n", "VEL,1,2,3\n", "CALIB\n",
+                          "TMOTOR,0,10\n", "TENC\n"}) {
+    EXPECT_EQ(reply(cmd), kBusy) << cmd;
+  }
+  EXPECT_EQ(reply("READ\n").size(), 4u);
+  EXPECT_EQ(robot_state(), STATE_CALIBRATING);
+  EXPECT_EQ(reply("STOP\n"), Lines({"CALIB,aborted", "DONE"}));
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  expect_all_braked();
+}
+
+TEST_F(States, TmotorRetargetsAndEverythingElseIsBusy) {
+  enter_tmotor();
+  EXPECT_GT(fake::count(0), 0);
+  for (const char *cmd : {"FWD,100,1000\n", "VEL,1,2,3\n", "CALIB\n", "TENC\n"}) {
+    EXPECT_EQ(reply(cmd), kBusy) << cmd;
+  }
+  // Same motor: new PWM, no ENC_RESET.
+  EXPECT_EQ(reply("TMOTOR,FL,-80\n"), Lines({"TMOTOR,FL,pwm:-80"}));
+  EXPECT_EQ(fake::state.pwm[0], -80);
+  EXPECT_NE(fake::count(0), 0);
+  // Other motor: the previous one is braked.
+  EXPECT_EQ(reply("TMOTOR,RR,300\n"), Lines({"TMOTOR,RR,pwm:255"}));
+  EXPECT_EQ(fake::state.pwm[0], 0);
+  EXPECT_EQ(fake::state.pwm[3], 255);
+  EXPECT_EQ(robot_state(), STATE_TESTING);
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  expect_all_braked();
+}
+
+TEST_F(States, TencIsBusyForEverythingButStopAndRead) {
+  enter_tenc();
+  for (const char *cmd : {"FWD,100,1000\n", "VEL,1,2,3\n", "CALIB\n", "TMOTOR,0,10\n",
+                          "TENC\n"}) {
+    EXPECT_EQ(reply(cmd), kBusy) << cmd;
+  }
+  EXPECT_EQ(reply("READ\n").size(), 4u);
+  EXPECT_EQ(reply("STOP\n"), kDone);
+}
+
+TEST_F(States, ErrorIsLatchedUntilStop) {
+  enter_error();
+  expect_all_braked();
+  for (const char *cmd : {"FWD,100,1000\n", "VEL,1,2,3\n", "CALIB\n", "TMOTOR,0,10\n",
+                          "TENC\n"}) {
+    EXPECT_EQ(reply(cmd), kBusy) << cmd;
+  }
+  EXPECT_EQ(without(run(2000), {"ENC"}), Lines()); // stays in ERROR
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  EXPECT_EQ(reply("READ\n").size(), 4u);
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  EXPECT_EQ(reply("VEL,10,0,0\n"), Lines({"OK"})); // a first VEL again
+}
+
+TEST_F(States, StopAnswersDoneInEveryStateAndBrakes) {
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  enter_moving();
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  expect_all_braked();
+  enter_velocity();
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  expect_all_braked();
+  enter_tmotor();
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  expect_all_braked();
+  enter_tenc();
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  enter_error();
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  EXPECT_EQ(reply("STOP\n"), kDone);
+}
+
+TEST_F(States, ReadPrintsFourBareIntegersInAnyStateWithoutSideEffects) {
+  fake::add_ticks(0, 5);
+  fake::add_ticks(1, -3);
+  fake::add_ticks(2, 123456);
+  fake::add_ticks(3, -7);
+  EXPECT_EQ(reply("READ\n"), Lines({"5", "-3", "123456", "-7"}));
+  EXPECT_EQ(reply("READ\n"), Lines({"5", "-3", "123456", "-7"}));
+  enter_tenc();
+  fake::add_ticks(2, 2147483000);
+  EXPECT_EQ(reply("READ\n"), Lines({"0", "0", "2147483000", "0"}));
+  EXPECT_EQ(robot_state(), STATE_TESTING);
+  reply("STOP\n");
+  enter_moving();
+  Lines got = reply("READ\n");
+  ASSERT_EQ(got.size(), 4u);
+  EXPECT_EQ(got[0], std::to_string(fake::count(0)));
+  EXPECT_EQ(robot_state(), STATE_MOVING);
+}
+
+TEST_F(States, TelemetryRatePerState) {
+  Lines idle = run(3000);
+  EXPECT_EQ(only(idle, "ENC,").size(), 3u);
+  EXPECT_EQ(idle.size(), 3u);
+
+  enter_moving();
+  Lines moving = run(1000);
+  EXPECT_EQ(only(moving, "ENC,").size(), 20u);
+  EXPECT_EQ(only(moving, "Moving: remain=").size(), 1u);
+  reply("STOP\n");
+
+  enter_velocity();
+  Lines vel = run(100); // two 50 ms periods; the watchdog is 200 ms
+  EXPECT_EQ(only(vel, "ENC,").size(), 2u);
+  EXPECT_EQ(only(vel, "ODOM,").size(), 2u);
+  reply("STOP\n");
+
+  enter_tenc();
+  Lines tenc = run(1000);
+  EXPECT_EQ(only(tenc, "ENC,").size(), 20u);
+  EXPECT_EQ(tenc.size(), 20u);
+  reply("STOP\n");
+
+  enter_tmotor();
+  Lines test = run(1000);
+  EXPECT_EQ(only(test, "TEST,FL,pwm:100,").size(), 20u);
+  EXPECT_EQ(test.size(), 20u);
+  reply("STOP\n");
+
+  enter_calibrating();
+  Lines calib = run(1000);
+  EXPECT_EQ(only(calib, "ENC,").size(), 20u);
+  reply("STOP\n");
+
+  enter_error();
+  Lines error = run(3000);
+  EXPECT_EQ(only(error, "ENC,").size(), 3u);
+  EXPECT_EQ(error.size(), 3u);
+}
+
+TEST_F(States, EncLineFormatAndTimestamp) {
+  fake::add_ticks(0, 1);
+  fake::add_ticks(1, -2);
+  fake::add_ticks(2, 3);
+  fake::add_ticks(3, -4);
+  fake::run_ms(999);
+  Lines got = fake::take_lines();
+  ASSERT_TRUE(got.empty());
+  fake::run_us(500);
+  got = fake::take_lines();
+  ASSERT_EQ(got.size(), 1u);
+  EXPECT_EQ(got[0], "ENC,FL:1,FR:-2,RL:3,RR:-4,t_us:" + std::to_string(fake::state.now_us));
+}
+
+TEST_F(States, TmotorDrivesOnlyItsMotorAndStreamsTestLines) {
+  fake::add_ticks(1, 500);
+  EXPECT_EQ(reply("TMOTOR,FL,150\n"), Lines({"ENC_RESET", "TMOTOR,FL,pwm:150"}));
+  EXPECT_EQ(fake::count(1), 0);
+  Lines got = run(500);
+  ASSERT_FALSE(got.empty());
+  const std::string &last = got.back();
+  EXPECT_TRUE(starts_with(last, "TEST,FL,pwm:150,FL:")) << last;
+  EXPECT_EQ(wheel_order(last), "FLFRRLRR");
+  std::vector<int32_t> v = wheel_fields(last);
+  EXPECT_GT(v[0], 100);
+  EXPECT_EQ(v[1], 0);
+  EXPECT_EQ(v[2], 0);
+  EXPECT_EQ(v[3], 0);
+  EXPECT_EQ(fake::state.pwm[0], 150);
+  EXPECT_EQ(fake::state.pwm[1], 0);
+}
+
+TEST_F(States, TmotorMotorNumbersAndPwmClamp) {
+  const char *names[4] = {"FL", "FR", "RL", "RR"};
+  for (int m = 0; m < 4; ++m) {
+    EXPECT_EQ(reply("TMOTOR," + std::to_string(m) + ",-999\n"),
+              Lines({"ENC_RESET", std::string("TMOTOR,") + names[m] + ",pwm:-255"}));
+    EXPECT_EQ(fake::state.pwm[m], -255);
+    reply("STOP\n");
+  }
+  EXPECT_EQ(reply("TMOTOR,RL,0\n"), Lines({"ENC_RESET", "TMOTOR,RL,pwm:0"}));
+}
+
+TEST_F(States, TencStreamsHandTurnedCountsFromZero) {
+  fake::add_ticks(0, 999);
+  EXPECT_EQ(reply("TENC\n"), Lines({"ENC_RESET", "TENC,started"}));
+  fake::add_ticks(2, -42);
+  fake::add_ticks(3, 7);
+  Lines got = run(50);
+  ASSERT_FALSE(got.empty());
+  EXPECT_TRUE(starts_with(got.back(), "ENC,FL:0,FR:0,RL:-42,RR:7,t_us:")) << got.back();
+  expect_all_braked();
+}
+
+TEST_F(States, I2cFaultAfterFiveConsecutiveFailures) {
+  enter_velocity();
+  fake::state.fail_next_writes = 4;
+  EXPECT_TRUE(without(run(100), {"ENC", "ODOM"}).empty());
+  EXPECT_TRUE(reply("VEL,100,0,0\n").empty());
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  fake::state.fail_next_writes = 5;
+  Lines got = without(run(60), {"ENC", "ODOM"});
+  EXPECT_EQ(got, Lines({"ERROR: I2C fault"}));
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  EXPECT_EQ(reply("VEL,100,0,0\n"), kBusy);
+  // A bus that keeps failing does not repeat the error while latched.
+  fake::state.fail_all_writes = true;
+  EXPECT_TRUE(without(run(500), {"ENC"}).empty());
+  fake::state.fail_all_writes = false;
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(reply("VEL,100,0,0\n"), Lines({"OK"}));
+  EXPECT_TRUE(without(run(100), {"ENC", "ODOM"}).empty());
+}
+
+TEST_F(States, I2cFailuresMustBeConsecutive) {
+  enter_velocity();
+  for (int i = 0; i < 10; ++i) {
+    fake::state.fail_next_writes = 4; // one tick of failures, then a good tick
+    fake::send("VEL,100,0,0\n");
+    fake::run_ms(40);
+  }
+  EXPECT_TRUE(without(fake::take_lines(), {"ENC", "ODOM"}).empty());
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+}
+
+TEST_F(States, I2cFaultDuringMoveAndTmotor) {
+  enter_moving();
+  fake::state.fail_all_writes = true;
+  EXPECT_EQ(without(run(60), {"ENC", "Moving"}), Lines({"ERROR: I2C fault"}));
+  fake::state.fail_all_writes = false;
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  fake::state.fail_all_writes = true;
+  EXPECT_EQ(reply("TMOTOR,0,100\n"), Lines({"ENC_RESET", "TMOTOR,FL,pwm:100"}));
+  EXPECT_EQ(without(run(100), {"TEST"}), Lines({"ERROR: I2C fault"}));
+}
+
+TEST_F(States, HeartbeatOncePerControlTick) {
+  const int before = fake::state.heartbeats;
+  fake::run_ms(1000);
+  EXPECT_EQ(fake::state.heartbeats - before, 50);
+}
+
+TEST_F(States, ClockWrapKeepsTicksAndTelemetryRegular) {
+  boot(0xFFFFFFFFu - 2500000u); // wraps 2.5 s after boot
+  const int before = fake::state.heartbeats;
+  Lines got = run(6000);
+  EXPECT_EQ(fake::state.heartbeats - before, 300);
+  EXPECT_EQ(only(got, "ENC,").size(), 6u);
+}
+
+TEST_F(States, WatchdogAcrossClockWrap) {
+  boot(0xFFFFFFFFu - 100000u);
+  EXPECT_EQ(reply("VEL,0,0,0\n"), Lines({"OK"}));
+  Lines vel = without(run(150), {"ENC", "ODOM"});
+  EXPECT_TRUE(vel.empty());
+  EXPECT_EQ(without(run(100), {"ENC", "ODOM"}), Lines({"ERROR: Watchdog"}));
+}
+
+} // namespace
