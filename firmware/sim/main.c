@@ -62,10 +62,16 @@ static void usage(FILE *f)
 }
 
 /* ---- EEPROM -------------------------------------------------------------- */
+// simavr 1.6: GET hands back a pointer to the EEPROM (it does not copy) and
+// both ioctls return -1 even when they succeed, so judge by the pointer.
 static int eeprom_get(sim_t *s, uint8_t *dst)
 {
-	avr_eeprom_desc_t d = { .ee = dst, .offset = 0, .size = s->eeprom_size };
-	return avr_ioctl(s->avr, AVR_IOCTL_EEPROM_GET, &d);
+	avr_eeprom_desc_t d = { .ee = NULL, .offset = 0, .size = s->eeprom_size };
+	avr_ioctl(s->avr, AVR_IOCTL_EEPROM_GET, &d);
+	if (!d.ee)
+		return -1;
+	memcpy(dst, d.ee, s->eeprom_size);
+	return 0;
 }
 
 static void eeprom_set(sim_t *s, uint8_t *src)

@@ -190,12 +190,15 @@ def check_faults(a):
 
 def check_full_speed(a):
     """No lost encoder count over a minute (sim time) at full speed on all wheels."""
-    s = Sim(a.sim, a.elf, speed=0).open()
+    # x3: the host's VEL every ~20 ms wall stays well inside the 200 ms watchdog
+    s = Sim(a.sim, a.elf, speed=3).open()
     s.read_until('Robot initialized', 3)
     t_end = s.truth()['t'] + a.minute
+    out = ''
     while s.truth()['t'] < t_end:
         s.send('VEL,500,0,0')
-        s.read(0.02)
+        out += s.read(0.02)
+    errors = [ln for ln in out.splitlines() if ln.startswith('ERROR')]
     s.send('STOP')
     s.read(0.5)
     time.sleep(0.2)
@@ -204,9 +207,9 @@ def check_full_speed(a):
     counts = [int(x) for x in s.read(0.3).split() if x.lstrip('-').isdigit()][:4]
     t = s.truth()
     st = s.stop()
-    report('full_speed', counts == t['ticks'],
-           'READ=%s truth=%s, enc ISR peak %.1f%% CPU, %.1f cycles/edge, x%.2f real time'
-           % (counts, t['ticks'], 100 * st['encoder_isr_share_peak_1s'],
+    report('full_speed', counts == t['ticks'] and not errors and min(counts) > 1000 * a.minute,
+           'errors=%s READ=%s truth=%s, enc ISR peak %.1f%% CPU, %.1f cycles/edge, x%.2f real time'
+           % (errors[:3], counts, t['ticks'], 100 * st['encoder_isr_share_peak_1s'],
               st['cycles_per_edge'], st['speed_achieved']))
 
 
