@@ -1,0 +1,193 @@
+// Velocity mode against the plant: first/later VEL replies, bumpless start,
+// ODOM values and rounding, clamping/saturation, and the watchdog.
+#include <cmath>
+#include <cstdlib>
+
+#include "test_helpers.h"
+
+namespace {
+
+class Velocity : public Booted {
+protected:
+  // Runs 1 ms at a time until a line starting with `prefix` appears.
+  std::string run_until(const std::string &prefix, uint32_t limit_ms = 1000) {
+    for (uint32_t t = 0; t < limit_ms; ++t) {
+      fake::run_ms(1);
+      Lines got = only(fake::take_lines(), prefix);
+      if (!got.empty()) return got.back();
+    }
+    return "";
+  }
+  // VEL every 100 ms for `ms`, returns the ODOM lines.
+  Lines drive(const std::string &vel, uint32_t ms) {
+    Lines odom;
+    for (uint32_t t = 0; t < ms; t += 100) {
+      fake::send(vel);
+      Lines got = only(run(100), "ODOM,");
+      odom.insert(odom.end(), got.begin(), got.end());
+    }
+    return odom;
+  }
+  void lock_all(bool locked) {
+    for (int w = 0; w < 4; ++w) fake::state.motor[w].locked = locked;
+  }
+};
+
+TEST_F(Velocity, FirstVelAnswersOkLaterOnesAreSilent) {
+  EXPECT_EQ(reply("VEL,100,0,0\n"), Lines({"OK"}));
+  for (int i = 0; i < 5; ++i) {
+    EXPECT_TRUE(reply("VEL,100,0," + std::to_string(i) + "\n").empty());
+    run(50);
+  }
+}
+
+TEST_F(Velocity, ForwardStrafeAndTurnOdometryTracksTheCommand) {
+  struct Case {
+    const char *vel;
+    int vx, vy, wz;
+  } cases[] = {{"VEL,200,0,0\n", 200, 0, 0},
+               {"VEL,0,150,0\n", 0, 150, 0},
+               {"VEL,0,0,500\n", 0, 0, 500},
+               {"VEL,-150,0,-300\n", -150, 0, -300},
+               {"VEL,200,100,0\n", 200, 100, 0}};
+  for (const Case &c : cases) {
+    SetUp();
+    Lines odom = drive(c.vel, 1500);
+    ASSERT_GE(odom.size(), 25u);
+    // Mean of the last 10 ODOM lines (0.5 s) after 1 s of settling.
+    double sum[3] = {0, 0, 0};
+    for (size_t i = odom.size() - 10; i < odom.size(); ++i) {
+      std::vector<int32_t> v = odom_fields(odom[i]);
+      ASSERT_EQ(v.size(), 3u) << odom[i];
+      for (int k = 0; k < 3; ++k) sum[k] += v[k];
+    }
+    EXPECT_NEAR(sum[0] / 10, c.vx, 6) << c.vel;
+    EXPECT_NEAR(sum[1] / 10, c.vy, 6) << c.vel;
+    EXPECT_NEAR(sum[2] / 10, c.wz, 30) << c.vel;
+    reply("STOP\n");
+  }
+}
+
+TEST_F(Velocity, OdomIsRoundedToNearestFromEncoderDeltas) {
+  lock_all(true); // the wheels only move when the test turns them
+  EXPECT_EQ(reply("VEL,0,0,0\n"), Lines({"OK"}));
+  ASSERT_NE(run_until("ODOM,"), "");
+  // 10 ticks per wheel in 50 ms = 11.64 mm/s: nearest is 12 (truncation: 11).
+  for (int w = 0; w < 4; ++w) fake::add_ticks(w, 10);
+  fake::send("VEL,0,0,0\n");
+  EXPECT_EQ(run_until("ODOM,"), "ODOM,12,0,0");
+  for (int w = 0; w < 4; ++w) fake::add_ticks(w, -10);
+  fake::send("VEL,0,0,0\n");
+  EXPECT_EQ(run_until("ODOM,"), "ODOM,-12,0,0");
+  // Pure rotation, 7 ticks: 7 / 17.1887 / 0.05 s / 0.2 m = 40.7 mrad/s -> 41.
+  fake::add_ticks(0, -7);
+  fake::add_ticks(1, 7);
+  fake::add_ticks(2, -7);
+  fake::add_ticks(3, 7);
+  fake::send("VEL,0,0,0\n");
+  EXPECT_EQ(run_until("ODOM,"), "ODOM,0,0,41");
+  // Strafe left, 3 ticks: 3.49 mm/s -> 3.
+  fake::add_ticks(0, -3);
+  fake::add_ticks(1, 3);
+  fake::add_ticks(2, 3);
+  fake::add_ticks(3, -3);
+  fake::send("VEL,0,0,0\n");
+  EXPECT_EQ(run_until("ODOM,"), "ODOM,0,3,0");
+}
+
+TEST_F(Velocity, FirstVelTakesTheOdomBaselineWithoutResettingEncoders) {
+  lock_all(true);
+  fake::add_ticks(0, 5000);
+  fake::add_ticks(3, -5000);
+  EXPECT_EQ(reply("VEL,0,0,0\n"), Lines({"OK"}));
+  EXPECT_EQ(fake::count(0), 5000); // no ENC_RESET in VEL mode
+  EXPECT_EQ(run_until("ODOM,"), "ODOM,0,0,0");
+  EXPECT_EQ(reply("READ\n"), Lines({"5000", "0", "0", "-5000"}));
+}
+
+TEST_F(Velocity, VelTakingOverAMoveIsBumpless) {
+  ASSERT_EQ(reply("FWD,150,30000\n").back(), "OK");
+  run(1500); // cruising at 150/255 of 150 ticks/period = 88 ticks/period
+  int16_t before[4];
+  for (int w = 0; w < 4; ++w) before[w] = fake::state.pwm[w];
+  // 88 ticks/period = 256 mm/s: the same speed, so the PWM must not jump.
+  EXPECT_EQ(reply("VEL,256,0,0\n"), Lines({"DONE", "OK"}));
+  fake::run_ms(20);
+  for (int w = 0; w < 4; ++w) {
+    EXPECT_GT(before[w], 100);
+    EXPECT_LE(std::abs(fake::state.pwm[w] - before[w]), 8) << "wheel " << w;
+  }
+  Lines odom = drive("VEL,256,0,0\n", 500);
+  ASSERT_FALSE(odom.empty());
+  for (const std::string &l : odom) EXPECT_NEAR(odom_fields(l)[0], 256, 12) << l;
+}
+
+TEST_F(Velocity, ValuesAreClampedAndSaturationKeepsTheDirection) {
+  // 1000 mm/s is clamped to 500 and then scaled to the wheels' 150 ticks/period
+  // (436 mm/s) by the saturation.
+  Lines odom = drive("VEL,1000,0,0\n", 1500);
+  ASSERT_FALSE(odom.empty());
+  EXPECT_NEAR(odom_fields(odom.back())[0], 436, 12);
+  reply("STOP\n");
+  // Forward + left at the limit: FL and RR stand still, FR and RL at max.
+  odom = drive("VEL,500,500,0\n", 1500);
+  std::vector<int32_t> v = odom_fields(odom.back());
+  EXPECT_NEAR(v[0], v[1], 8);
+  EXPECT_NEAR(v[0], 218, 10);
+  EXPECT_NEAR(v[2], 0, 20);
+}
+
+TEST_F(Velocity, VelZeroHoldsStillAndKeepsTheWatchdogArmed) {
+  EXPECT_EQ(reply("VEL,0,0,0\n"), Lines({"OK"}));
+  Lines got = without(run(190), {"ENC", "ODOM"});
+  EXPECT_TRUE(got.empty());
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::count(w), 0);
+  EXPECT_EQ(without(run(40), {"ENC", "ODOM"}), Lines({"ERROR: Watchdog"}));
+}
+
+class Watchdog : public Velocity, public ::testing::WithParamInterface<int> {};
+
+// The VEL arrives at every phase of the 20 ms control grid.
+TEST_P(Watchdog, FiresBetween200And220msAfterTheLastValidVel) {
+  fake::run_us(uint32_t(GetParam()) * 1000u);
+  ASSERT_EQ(reply("VEL,100,0,0\n"), Lines({"OK"}));
+  fake::run_ms(150);
+  fake::send("VEL,120,0,0\n");
+  const uint32_t last_vel = fake::state.now_us;
+  fake::send("VEL,1,2\n");   // malformed: does not feed the watchdog
+  fake::send("READ\n");      // neither does anything else
+  fake::send("VEL,1,2,x\n");
+  fake::take_lines();
+  uint32_t fired = 0;
+  for (int ms = 0; ms < 400 && fired == 0; ++ms) {
+    fake::run_us(250, 250);
+    fake::run_us(250, 250);
+    fake::run_us(250, 250);
+    fake::run_us(250, 250);
+    Lines got = only(fake::take_lines(), "ERROR");
+    if (!got.empty()) {
+      EXPECT_EQ(got, Lines({"ERROR: Watchdog"}));
+      fired = fake::state.now_us;
+    }
+  }
+  ASSERT_NE(fired, 0u);
+  const uint32_t elapsed = fired - last_vel;
+  EXPECT_GE(elapsed, 200000u);
+  EXPECT_LE(elapsed, 220000u);
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+}
+
+INSTANTIATE_TEST_SUITE_P(Phases, Watchdog, ::testing::Range(0, 20, 3));
+
+TEST_F(Velocity, RegularVelKeepsItRunning) {
+  EXPECT_EQ(reply("VEL,100,0,0\n"), Lines({"OK"}));
+  for (int i = 0; i < 30; ++i) {
+    EXPECT_TRUE(only(run(190), "ERROR").empty());
+    EXPECT_TRUE(reply("VEL,100,0,0\n").empty());
+  }
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  EXPECT_TRUE(only(fake::take_lines(), "ERROR").empty());
+}
+
+} // namespace
