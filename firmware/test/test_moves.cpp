@@ -55,4 +55,159 @@ INSTANTIATE_TEST_SUITE_P(Speeds, StoppingAccuracy,
                                            Accuracy{150, 300}, Accuracy{20, 500},
                                            Accuracy{60, 17190}));
 
+
+TEST_F(Moves, Speed255StopsAndReportsItsError) {
+  // Not held to the 34-tick bound (that is for speed <= 150); the figure is
+  // printed for the documentation, and it must still end with DONE.
+  for (int32_t ticks : {1719, 8595}) {
+    SetUp();
+    reply("FWD,255," + std::to_string(ticks) + "\n");
+    Lines log = run_move();
+    ASSERT_FALSE(log.empty());
+    EXPECT_EQ(log.back(), "DONE");
+    const int32_t at_rest = progress({0, 1, 2, 3});
+    std::printf("    FWD speed 255 target %d: rest at %d (error %+d ticks)\n", ticks, at_rest,
+                at_rest - ticks);
+    EXPECT_LE(std::abs(at_rest - ticks), 100);
+  }
+}
+
+struct DirectionCase {
+  const char *command;
+  int sign[4]; // expected wheel direction, FL FR RL RR
+};
+
+class EveryDirection : public Moves, public ::testing::WithParamInterface<DirectionCase> {};
+
+TEST_P(EveryDirection, DrivesTheRightWheelsAndStopsWithinTolerance) {
+  const DirectionCase c = GetParam();
+  for (int speed : {100, 150}) {
+    SetUp();
+    reply(std::string(c.command).replace(std::string(c.command).find('S'), 1,
+                                         std::to_string(speed)) + "\n");
+    Lines log = run_move();
+    ASSERT_FALSE(log.empty());
+    EXPECT_EQ(log.back(), "DONE") << c.command;
+    std::vector<int> driven;
+    for (int w = 0; w < 4; ++w) {
+      const int32_t n = fake::count(w);
+      if (c.sign[w] == 0) {
+        EXPECT_EQ(n, 0) << c.command << " wheel " << w;
+      } else {
+        driven.push_back(w);
+        EXPECT_GT(n * c.sign[w], 0) << c.command << " wheel " << w;
+      }
+    }
+    EXPECT_LE(std::abs(progress(driven) - 2000), 34) << c.command << " speed " << speed;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Directions, EveryDirection,
+    ::testing::Values(DirectionCase{"FWD,S,2000", {1, 1, 1, 1}},
+                      DirectionCase{"BWD,S,2000", {-1, -1, -1, -1}},
+                      DirectionCase{"LEFT,S,2000", {-1, 1, 1, -1}},
+                      DirectionCase{"RIGHT,S,2000", {1, -1, -1, 1}},
+                      DirectionCase{"TURN,S,2000", {-1, 1, -1, 1}},
+                      DirectionCase{"TURN,S,-2000", {1, -1, 1, -1}},
+                      DirectionCase{"DIAGFL,S,2000", {0, 1, 1, 0}},
+                      DirectionCase{"DIAGFR,S,2000", {1, 0, 0, 1}},
+                      DirectionCase{"DIAGBL,S,2000", {-1, 0, 0, -1}},
+                      DirectionCase{"DIAGBR,S,2000", {0, -1, -1, 0}}));
+
+TEST_F(Moves, ReplyOrderTelemetryAndRemainReports) {
+  EXPECT_EQ(reply("FWD,100,8595\n"),
+            Lines({"ENC_RESET", "MOVE cmd: dir=1 spd=100 ticks=8595", "OK"}));
+  Lines log = run_move();
+  ASSERT_FALSE(log.empty());
+  EXPECT_EQ(log.back(), "DONE");
+  EXPECT_EQ(without(log, {"ENC,", "Moving: remain="}), Lines({"DONE"}));
+  Lines remain = only(log, "Moving: remain=");
+  Lines enc = only(log, "ENC,");
+  ASSERT_GE(remain.size(), 2u);
+  // 1 Hz remain reports, 20 Hz ENC: about 20 ENC per remain line.
+  EXPECT_NEAR(double(remain.size()), double(enc.size()) / 20.0, 1.0);
+  int32_t last = 8595;
+  for (const std::string &l : remain) {
+    const int32_t n = std::stoi(l.substr(15));
+    EXPECT_LT(n, last) << l;
+    EXPECT_GT(n, 0) << l;
+    last = n;
+  }
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0); // braked at DONE
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+}
+
+TEST_F(Moves, SlowestWheelSetsTheCruiseRate) {
+  // Rear-left is weak; with the defaults (150 for all) the PID must make up.
+  fake::state.motor[2].max_fwd = 120;
+  reply("FWD,255,20000\n");
+  run(2000);
+  // Cruise = 255/255 x 150 (default calibration): the weak wheel cannot do
+  // it, the others can; after 2 s all still progress without a stall.
+  EXPECT_EQ(robot_state(), STATE_MOVING);
+  EXPECT_GT(fake::count(2), 5000);
+}
+
+TEST_F(Moves, PreemptionByAnotherMoveZeroesAndRestarts) {
+  reply("FWD,150,20000\n");
+  run(1000);
+  EXPECT_GT(fake::count(0), 2000);
+  EXPECT_EQ(reply("BWD,100,1719\n"),
+            Lines({"DONE", "ENC_RESET", "MOVE cmd: dir=2 spd=100 ticks=1719", "OK"}));
+  EXPECT_EQ(fake::count(0), 0);
+  Lines log = run_move();
+  EXPECT_EQ(log.back(), "DONE");
+  // Started while rolling forward at speed: it still ends within tolerance
+  // (measured from the zeroing point, so the forward roll-out counts against it).
+  EXPECT_LE(std::abs(progress({0, 1, 2, 3}) - 1719), 60);
+  EXPECT_LT(fake::count(0), 0);
+}
+
+TEST_F(Moves, StallReportsTheWheelAndItsPosition) {
+  reply("FWD,100,20000\n");
+  run(1000);
+  fake::state.motor[2].locked = true; // RL jams after 1 s
+  const int32_t jammed_at = fake::count(2);
+  const uint32_t jam_time = fake::state.now_us;
+  uint32_t reported = 0;
+  Lines errors;
+  for (int i = 0; i < 700 && reported == 0; ++i) {
+    fake::run_ms(10);
+    errors = without(fake::take_lines(), {"ENC,", "Moving"});
+    if (!errors.empty()) reported = fake::state.now_us;
+  }
+  EXPECT_EQ(errors, Lines({"STALL,RL,pos=" + std::to_string(jammed_at), "ERROR: Stalled"}));
+  EXPECT_GE(reported - jam_time, 5000000u);
+  EXPECT_LE(reported - jam_time, 5100000u);
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+  EXPECT_EQ(reply("FWD,100,100\n"), Lines({"BUSY"}));
+}
+
+TEST_F(Moves, WheelStuckFromTheStartStallsAfterFiveSeconds) {
+  fake::state.motor[1].locked = true;
+  reply("FWD,100,20000\n");
+  Lines before = without(run(4900), {"ENC,", "Moving"});
+  EXPECT_TRUE(before.empty());
+  EXPECT_EQ(without(run(200), {"ENC,", "Moving"}),
+            Lines({"STALL,FR,pos=0", "ERROR: Stalled"}));
+}
+
+TEST_F(Moves, UndrivenWheelsNeverStall) {
+  fake::state.motor[0].locked = true; // FL is not driven by DIAGFL
+  reply("DIAGFL,40,6000\n");
+  Lines log = run_move();
+  EXPECT_EQ(log.back(), "DONE");
+}
+
+TEST_F(Moves, MoveLongerThan30sTimesOut) {
+  reply("FWD,20,200000\n"); // ~590 ticks/s: would take ~5.6 min
+  Lines before = without(run(29900), {"ENC,", "Moving"});
+  EXPECT_TRUE(before.empty());
+  EXPECT_EQ(without(run(200), {"ENC,", "Moving"}), Lines({"ERROR: Timeout"}));
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+}
+
 } // namespace
