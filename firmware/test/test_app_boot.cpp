@@ -1,0 +1,113 @@
+// Boot banner with blank, valid and damaged EEPROM; encoders zeroed at boot;
+// first idle ENC; the control tick schedule of app_poll.
+#include <cstring>
+
+#include "config.h"
+#include "core/settings.h"
+#include "test_helpers.h"
+
+namespace {
+
+const Lines kTail = {"READY", "ENC_RESET", "Robot initialized"};
+
+Lines boot_lines() {
+  app_init();
+  return fake::take_lines();
+}
+
+Lines with_tail(Lines head) {
+  head.insert(head.end(), kTail.begin(), kTail.end());
+  return head;
+}
+
+Calibration sample() {
+  Calibration cal;
+  const uint16_t fwd[4] = {153, 159, 150, 155}; // FL FR RL RR
+  const uint16_t rev[4] = {150, 157, 148, 153};
+  const uint8_t dz[4] = {45, 44, 42, 48};
+  for (int w = 0; w < 4; ++w) {
+    cal.max_fwd[w] = fwd[w];
+    cal.max_rev[w] = rev[w];
+    cal.dead_zone[w] = dz[w];
+  }
+  return cal;
+}
+
+TEST(AppBoot, BlankEepromPrintsDefaults) {
+  fake::reset();
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,defaults"}));
+  const Calibration &cal = robot_calibration();
+  for (int w = 0; w < 4; ++w) {
+    EXPECT_EQ(cal.max_fwd[w], DEFAULT_MAX_RATE_FWD);
+    EXPECT_EQ(cal.max_rev[w], DEFAULT_MAX_RATE_REV);
+    EXPECT_EQ(cal.dead_zone[w], DEFAULT_DEAD_ZONE);
+  }
+  EXPECT_EQ(fake::state.bare_newlines, 0);
+}
+
+TEST(AppBoot, ValidRecordPrintsTheLoadedLinesInTheReferenceOrder) {
+  fake::reset();
+  settings_save(sample());
+  // The reference's example banner, FL, RL, RR, FR.
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,loaded,fwd,FL:153,RL:150,RR:155,FR:159",
+                                     "CALIB,loaded,rev,FL:150,RL:148,RR:153,FR:157",
+                                     "CALIB,loaded,dz,FL:45,RL:42,RR:48,FR:44"}));
+  EXPECT_EQ(robot_calibration().max_fwd[WHEEL_FR], 159);
+}
+
+TEST(AppBoot, DamagedRecordFallsBackToDefaults) {
+  fake::reset();
+  settings_save(sample());
+  fake::state.eeprom[SETTINGS_EEPROM_ADDR + 6] ^= 0x01; // payload bit flip: CRC fails
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,defaults"}));
+  EXPECT_EQ(robot_calibration().max_fwd[WHEEL_FR], DEFAULT_MAX_RATE_FWD);
+  fake::reset();
+  settings_save(sample());
+  fake::state.eeprom[SETTINGS_EEPROM_ADDR + 2] = 1; // old version
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,defaults"}));
+}
+
+TEST(AppBoot, EncodersAreZeroedAndTheFirstIdleEncFollows) {
+  fake::reset(5000);
+  fake::add_ticks(0, 1234);
+  fake::add_ticks(3, -99);
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,defaults"}));
+  fake::run_us(500);
+  EXPECT_EQ(fake::take_lines(), Lines({"ENC,FL:0,FR:0,RL:0,RR:0,t_us:5500"}));
+  fake::run_ms(999);
+  EXPECT_TRUE(fake::take_lines().empty());
+  fake::run_ms(1);
+  EXPECT_EQ(fake::take_lines(), Lines({"ENC,FL:0,FR:0,RL:0,RR:0,t_us:1005000"}));
+}
+
+TEST(AppBoot, RebootForgetsTheRunningState) {
+  fake::reset();
+  boot_lines();
+  fake::send("VEL,100,0,0\n");
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+  fake::send("FWD,1"); // half a line in the buffer at reset
+  fake::take_lines();
+  EXPECT_EQ(boot_lines(), with_tail({"CALIB,defaults"}));
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  fake::send("READ\n");
+  EXPECT_EQ(fake::take_lines(), Lines({"0", "0", "0", "0"}));
+}
+
+TEST(AppBoot, ControlTickEvery20msEvenWhenPolledRarely) {
+  fake::reset();
+  boot_lines();
+  const int before = fake::state.heartbeats;
+  fake::run_us(100000, 1000); // polled every 1 ms
+  EXPECT_EQ(fake::state.heartbeats - before, 5);
+  // A loop stalled for 95 ms runs one tick, then resumes the 20 ms grid
+  // instead of replaying the missed ones in a burst.
+  fake::state.now_us += 95000;
+  app_poll();
+  EXPECT_EQ(fake::state.heartbeats - before, 6);
+  app_poll();
+  EXPECT_EQ(fake::state.heartbeats - before, 6);
+  fake::run_us(100000, 1000);
+  EXPECT_EQ(fake::state.heartbeats - before, 11);
+}
+
+} // namespace

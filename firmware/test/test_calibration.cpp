@@ -1,0 +1,182 @@
+// CALIB against the plant: sequence and order of lines, dead zones found,
+// session rates, done = median x 255/200, EEPROM record, next boot, abort.
+#include <algorithm>
+#include <cmath>
+
+#include "config.h"
+#include "core/settings.h"
+#include "test_helpers.h"
+
+namespace {
+
+// Plant per wheel (FL, FR, RL, RR): distinct values so a mix-up shows.
+const float kDeadZone[4] = {30, 48, 36, 42};
+const float kMaxFwd[4] = {140, 155, 150, 146};
+const float kMaxRev[4] = {138, 152, 147, 149};
+
+class Calib : public Booted {
+protected:
+  void SetUp() override {
+    Booted::SetUp();
+    for (int w = 0; w < 4; ++w) {
+      fake::state.motor[w].dead_zone = kDeadZone[w];
+      fake::state.motor[w].max_fwd = kMaxFwd[w];
+      fake::state.motor[w].max_rev = kMaxRev[w];
+    }
+  }
+  // Runs until DONE; returns the non-ENC lines and sets elapsed_ms.
+  Lines run_calibration() {
+    const uint32_t start = fake::state.now_us;
+    Lines out;
+    for (int i = 0; i < 6000; ++i) {
+      Lines got = without(run(10), {"ENC,"});
+      out.insert(out.end(), got.begin(), got.end());
+      if (!got.empty() && got.back() == "DONE") break;
+    }
+    elapsed_ms = (fake::state.now_us - start) / 1000u;
+    return out;
+  }
+  // Plant's steady rate at the session PWM, ticks per period.
+  static double session_rate(int w, bool forward) {
+    const double max_rate = forward ? kMaxFwd[w] : kMaxRev[w];
+    return (CALIB_SESSION_PWM - kDeadZone[w]) / (255.0 - kDeadZone[w]) * max_rate;
+  }
+  uint32_t elapsed_ms = 0;
+};
+
+int32_t median3(int32_t a, int32_t b, int32_t c) {
+  return std::max(std::min(a, b), std::min(std::max(a, b), c));
+}
+
+TEST_F(Calib, FullSequenceAgainstThePlant) {
+  EXPECT_EQ(reply("CALIB\n"), Lines({"CALIB,start,phase:deadzone"}));
+  Lines log = run_calibration();
+  std::printf("    CALIB took %u ms\n", elapsed_ms);
+  for (const std::string &l : log) std::printf("    %s\n", l.c_str());
+  ASSERT_EQ(log.size(), 16u);
+  EXPECT_GE(elapsed_ms, 25000u);
+  EXPECT_LE(elapsed_ms, 45000u);
+
+  // Dead-zone lines one motor at a time in the order FL, RL, RR, FR.
+  const char *dz_order[4] = {"FL", "RL", "RR", "FR"};
+  const int dz_wheel[4] = {0, 2, 3, 1};
+  int32_t dz[4];
+  for (int i = 0; i < 4; ++i) {
+    const std::string prefix = std::string("CALIB,dz,") + dz_order[i] + ":";
+    ASSERT_TRUE(starts_with(log[i], prefix)) << log[i];
+    dz[dz_wheel[i]] = std::stoi(log[i].substr(prefix.size()));
+    // The lowest PWM at which it turns: above the true dead zone, by a little.
+    EXPECT_GT(dz[dz_wheel[i]], kDeadZone[dz_wheel[i]]) << log[i];
+    EXPECT_LE(dz[dz_wheel[i]], kDeadZone[dz_wheel[i]] + 6) << log[i];
+  }
+  EXPECT_EQ(log[4], "CALIB,phase:forward");
+  EXPECT_EQ(log[9], "CALIB,phase:reverse");
+  EXPECT_EQ(log[14], "CALIB,saved");
+  EXPECT_EQ(log[15], "DONE");
+
+  int32_t done[2][4];
+  for (int phase = 0; phase < 2; ++phase) {
+    const std::string name = phase == 0 ? "fwd" : "rev";
+    std::vector<int32_t> session[3];
+    for (int s = 0; s < 3; ++s) {
+      const std::string &l = log[5 + phase * 5 + s];
+      ASSERT_TRUE(starts_with(l, "CALIB," + name + "," + std::to_string(s + 1) + "/3,")) << l;
+      EXPECT_EQ(wheel_order(l), "FLRLRRFR") << l;
+      session[s] = wheel_fields(l);
+      for (int w = 0; w < 4; ++w) {
+        EXPECT_NEAR(session[s][w], session_rate(w, phase == 0), 1.5) << l << " wheel " << w;
+      }
+    }
+    const std::string &l = log[8 + phase * 5];
+    ASSERT_TRUE(starts_with(l, "CALIB," + name + ",done,")) << l;
+    EXPECT_EQ(wheel_order(l), "FLRLRRFR") << l;
+    std::vector<int32_t> got = wheel_fields(l);
+    for (int w = 0; w < 4; ++w) {
+      const int32_t m = median3(session[0][w], session[1][w], session[2][w]);
+      EXPECT_EQ(got[w], int32_t(std::lround(m * 255.0 / 200.0))) << l << " wheel " << w;
+      done[phase][w] = got[w];
+    }
+  }
+
+  // The record is in EEPROM and is what the lines said.
+  Calibration saved;
+  ASSERT_EQ(settings_load(saved), SETTINGS_LOADED);
+  for (int w = 0; w < 4; ++w) {
+    EXPECT_EQ(saved.max_fwd[w], done[0][w]);
+    EXPECT_EQ(saved.max_rev[w], done[1][w]);
+    EXPECT_EQ(saved.dead_zone[w], dz[w]);
+  }
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+
+  // The next boot prints them back.
+  app_init();
+  Lines boot = fake::take_lines();
+  ASSERT_EQ(boot.size(), 6u);
+  EXPECT_EQ(boot[0], log[8].replace(0, std::string("CALIB,fwd,done").size(), "CALIB,loaded,fwd"));
+  EXPECT_EQ(boot[1], log[13].replace(0, std::string("CALIB,rev,done").size(), "CALIB,loaded,rev"));
+  EXPECT_EQ(boot[2], "CALIB,loaded,dz,FL:" + std::to_string(dz[0]) + ",RL:" +
+                         std::to_string(dz[2]) + ",RR:" + std::to_string(dz[3]) +
+                         ",FR:" + std::to_string(dz[1]));
+  EXPECT_EQ(boot[3], "READY");
+  EXPECT_EQ(robot_calibration().max_fwd[1], done[0][1]);
+}
+
+TEST_F(Calib, SessionsDriveAllFourTogetherForwardThenBack) {
+  reply("CALIB\n");
+  // Wait for the forward phase, then look at the PWMs during a session.
+  for (int i = 0; i < 2000; ++i) {
+    if (!only(run(10), "CALIB,phase:forward").empty()) break;
+  }
+  run(500);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], CALIB_SESSION_PWM);
+  for (int i = 0; i < 2000; ++i) {
+    if (!only(run(10), "CALIB,phase:reverse").empty()) break;
+  }
+  run(1500);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], -CALIB_SESSION_PWM);
+}
+
+TEST_F(Calib, StopAbortsInEveryPhaseAndLeavesEepromUntouched) {
+  for (const char *phase : {"CALIB,dz,RL", "CALIB,phase:forward", "CALIB,fwd,2/3", "CALIB,phase:reverse", "CALIB,rev,2/3"}) {
+    SetUp();
+    const Calibration before = robot_calibration();
+    reply("CALIB\n");
+    bool reached = false;
+    for (int i = 0; i < 5000 && !reached; ++i) reached = !only(run(10), phase).empty();
+    ASSERT_TRUE(reached) << phase;
+    EXPECT_EQ(reply("STOP\n"), Lines({"CALIB,aborted", "DONE"})) << phase;
+    EXPECT_EQ(robot_state(), STATE_IDLE);
+    for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+    EXPECT_EQ(fake::state.eeprom_writes, 0) << phase;
+    for (uint8_t b : fake::state.eeprom) ASSERT_EQ(b, 0xFF);
+    const Calibration &after = robot_calibration();
+    for (int w = 0; w < 4; ++w) {
+      EXPECT_EQ(after.max_fwd[w], before.max_fwd[w]);
+      EXPECT_EQ(after.dead_zone[w], before.dead_zone[w]);
+    }
+    // Nothing of the calibration continues after the abort.
+    EXPECT_TRUE(only(run(3000), "CALIB").empty());
+    // And it can be run again from the start.
+    EXPECT_EQ(reply("CALIB\n"), Lines({"CALIB,start,phase:deadzone"}));
+    reply("STOP\n");
+  }
+}
+
+TEST_F(Calib, CalibratedValuesFeedTheMotorModel) {
+  reply("CALIB\n");
+  Lines log = run_calibration();
+  ASSERT_EQ(log.back(), "DONE");
+  // With the measured feed-forward, a slow VEL is reached quickly: after
+  // 200 ms the mean rate is within 15 % of the target.
+  reply("VEL,100,0,0\n");
+  run(160);
+  fake::take_lines();
+  const int32_t c0 = fake::count(0);
+  fake::send("VEL,100,0,0\n");
+  fake::run_ms(100);
+  const double mm_s = (fake::count(0) - c0) / 17.1887 / 0.1;
+  EXPECT_NEAR(mm_s, 100.0, 15.0);
+}
+
+} // namespace
