@@ -7,6 +7,7 @@ OBJS    := $(patsubst %.c,$(BUILD)/sim-obj/%.o,$(SRCS))
 CC      ?= cc
 CFLAGS  ?= -O2 -g
 CFLAGS  += -std=gnu11 -Wall -Wextra -Wno-unused-parameter -I/usr/include/simavr
+PYTHON  ?= python3
 LDLIBS  := -lsimavr -lsimavrparts -lelf -lutil -lpthread -lm
 
 SELFTEST_ELF := $(BUILD)/sim-selftest.elf
@@ -29,7 +30,7 @@ $(SELFTEST_ELF): selftest/selftest.c ../mecbot/src/config.h | $(BUILD)/sim-obj
 	avr-gcc -mmcu=atmega328p -DF_CPU=16000000UL -Os -Wall -o $@ $<
 
 check: $(TARGET) $(SELFTEST_ELF)
-	python3 selftest/run_selftest.py $(TARGET) $(SELFTEST_ELF)
+	$(PYTHON) selftest/run_selftest.py $(TARGET) $(SELFTEST_ELF)
 
 clean:
 	rm -rf $(BUILD)/sim-obj $(TARGET) $(SELFTEST_ELF)
