@@ -18,18 +18,6 @@ const uint8_t kRestTicks = uint8_t(1000000UL / CONTROL_PERIOD_US);
 enum Phase : uint8_t { PHASE_DEADZONE, PHASE_FORWARD, PHASE_REVERSE };
 enum Stage : uint8_t { STAGE_SCAN, STAGE_SPIN_UP, STAGE_MEASURE, STAGE_REST };
 
-struct CalibrationRun {
-  uint8_t phase;
-  uint8_t stage;
-  uint8_t index; // dead zone: position in CALIB order; sessions: session number
-  uint8_t ticks; // control periods spent in the current stage
-  uint8_t pwm;   // dead-zone scan PWM
-  int32_t base[4];
-  uint16_t session[CALIB_SESSIONS][4];
-  Calibration result;
-};
-CalibrationRun run;
-
 // CALIB order FL, RL, RR, FR as wheel indices.
 uint8_t calib_wheel(uint8_t position) {
   return uint8_t(position == 0 ? WHEEL_FL : (position == 3 ? WHEEL_FR : position + 1));
@@ -51,14 +39,14 @@ void print_values_line(const FlashStr *label, const uint16_t values[4]) {
   reply_end();
 }
 
-void begin_deadzone_motor(const int32_t counts[4]) {
+void begin_deadzone_motor(CalibrationRun &run, const int32_t counts[4]) {
   run.stage = STAGE_SCAN;
   run.ticks = 0;
   run.pwm = 0;
   run.base[calib_wheel(run.index)] = counts[calib_wheel(run.index)];
 }
 
-void begin_session() {
+void begin_session(CalibrationRun &run) {
   run.stage = STAGE_SPIN_UP;
   run.ticks = 0;
 }
@@ -67,7 +55,7 @@ void drive_all(int16_t pwm) {
   for (uint8_t w = 0; w < 4; ++w) robot_drive(w, pwm);
 }
 
-void deadzone_tick(const int32_t counts[4]) {
+void deadzone_tick(CalibrationRun &run, const int32_t counts[4]) {
   const uint8_t wheel = calib_wheel(run.index);
   if (run.stage == STAGE_SCAN) {
     if (magnitude(counts[wheel] - run.base[wheel]) >= kDzMotionTicks || run.pwm == 255) {
@@ -91,17 +79,17 @@ void deadzone_tick(const int32_t counts[4]) {
   }
   if (++run.ticks < kDzRestTicks) return;
   if (++run.index < 4) {
-    begin_deadzone_motor(counts);
+    begin_deadzone_motor(run, counts);
     return;
   }
   reply_line(FS("CALIB,phase:forward"));
   run.phase = PHASE_FORWARD;
   run.index = 0;
-  begin_session();
+  begin_session(run);
 }
 
 // Returns true when the whole calibration is complete.
-bool session_tick(const int32_t counts[4], Calibration &live) {
+bool session_tick(CalibrationRun &run, const int32_t counts[4], Calibration &live) {
   const bool forward = run.phase == PHASE_FORWARD;
   switch (run.stage) {
   case STAGE_SPIN_UP:
@@ -159,26 +147,25 @@ bool session_tick(const int32_t counts[4], Calibration &live) {
     return true;
   }
   default: // STAGE_REST: motors braked, let the robot stop
-    if (++run.ticks >= kRestTicks) begin_session();
+    if (++run.ticks >= kRestTicks) begin_session(run);
     return false;
   }
 }
 
 } // namespace
 
-void calib_start() {
+void calib_start(CalibrationRun &run) {
   reply_line(FS("CALIB,start,phase:deadzone"));
   run.phase = PHASE_DEADZONE;
-  run.index = 0;
   run.stage = STAGE_REST;        // first tick takes the encoder baseline
   run.ticks = kDzRestTicks - 1u; // ... without actually resting
   run.index = 0xFF;              // incremented to 0 by that tick
 }
 
-bool calib_tick(const int32_t counts[4], Calibration &live) {
+bool calib_tick(CalibrationRun &run, const int32_t counts[4], Calibration &live) {
   if (run.phase == PHASE_DEADZONE) {
-    deadzone_tick(counts);
+    deadzone_tick(run, counts);
     return false;
   }
-  return session_tick(counts, live);
+  return session_tick(run, counts, live);
 }

@@ -35,6 +35,7 @@ union ModeData {
   MoveData move;
   VelocityData velocity;
   TestData test;
+  CalibrationRun calibration;
 };
 
 struct Robot {
@@ -329,7 +330,7 @@ void robot_command(const Command &command, uint32_t now) {
   }
   if (kind == CMD_CALIB) {
     enter(STATE_CALIBRATING, now);
-    calib_start();
+    calib_start(robot.mode.calibration);
   } else {
     start_test(command, now);
   }
@@ -352,7 +353,7 @@ void robot_control_tick(uint32_t now) {
     velocity_tick(now);
     break;
   case STATE_CALIBRATING:
-    if (calib_tick(counts, robot.calibration)) {
+    if (calib_tick(robot.mode.calibration, counts, robot.calibration)) {
       brake_all();
       reply_line(FS("DONE"));
       enter(STATE_IDLE, now);
