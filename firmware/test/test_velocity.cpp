@@ -106,6 +106,10 @@ TEST_F(Velocity, FirstVelTakesTheOdomBaselineWithoutResettingEncoders) {
 }
 
 TEST_F(Velocity, VelTakingOverAMoveIsBumpless) {
+  // Wheels weaker than the (default) calibration: the move's PID integral
+  // carries ~30 PWM the feed-forward does not know about. A restart from the
+  // feed-forward alone would drop the PWM by that much.
+  for (int w = 0; w < 4; ++w) fake::state.motor[w].max_fwd = 120;
   ASSERT_EQ(reply("FWD,150,30000\n").back(), "OK");
   run(1500); // cruising at 150/255 of 150 ticks/period = 88 ticks/period
   int16_t before[4];
