@@ -210,4 +210,45 @@ TEST_F(Moves, MoveLongerThan30sTimesOut) {
   for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
 }
 
+
+struct PlantCase {
+  const char *name;
+  float max_rate; // plant ticks/period at 255 (calibration stays at 150)
+  float tau_s;
+  float dead_zone;
+};
+
+class MismatchedPlant : public Moves, public ::testing::WithParamInterface<PlantCase> {};
+
+// The calibration (defaults: 150 ticks/period, dead zone 40) does not match
+// the wheels; the PID has to absorb the difference and the stop must hold.
+TEST_P(MismatchedPlant, StopsWithin34TicksAtSpeed100And150) {
+  const PlantCase c = GetParam();
+  for (int speed : {100, 150, 255}) {
+    for (int32_t ticks : {860, 1719, 8595}) {
+      SetUp();
+      for (int w = 0; w < 4; ++w) {
+        fake::state.motor[w].max_fwd = c.max_rate;
+        fake::state.motor[w].tau_s = c.tau_s;
+        fake::state.motor[w].dead_zone = c.dead_zone;
+      }
+      reply("FWD," + std::to_string(speed) + "," + std::to_string(ticks) + "\n");
+      Lines log = run_move();
+      ASSERT_FALSE(log.empty());
+      EXPECT_EQ(log.back(), "DONE");
+      const int32_t error = progress({0, 1, 2, 3}) - ticks;
+      std::printf("    %-22s speed %3d target %5d: error %+d ticks\n", c.name, speed, ticks, error);
+      if (speed <= 150) {
+        EXPECT_LE(std::abs(error), 34) << c.name << " speed " << speed;
+      }
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Plants, MismatchedPlant,
+                         ::testing::Values(PlantCase{"weak 130, tau 50 ms", 130, 0.05f, 40},
+                                           PlantCase{"strong 170, tau 50 ms", 170, 0.05f, 40},
+                                           PlantCase{"heavy tau 80 ms", 150, 0.08f, 40},
+                                           PlantCase{"dead zone 60", 150, 0.05f, 60}));
+
 } // namespace
