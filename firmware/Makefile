@@ -196,3 +196,13 @@ clean:
 	rm -rf $(BUILD)
 
 -include $(shell find $(BUILD) -name '*.d' 2>/dev/null)
+
+# ---- fuzzing (host, clang libFuzzer; see fuzz/Makefile) ------------------
+# fuzz-smoke: fixed run for CI (deterministic: -seed=1, FUZZ_RUNS inputs).
+# fuzz-long:  FUZZ_SECONDS (default 600) on a corpus kept in build/fuzz.
+.PHONY: fuzz-smoke fuzz-long
+fuzz-smoke:
+	$(MAKE) -C fuzz smoke
+
+fuzz-long:
+	$(MAKE) -C fuzz long

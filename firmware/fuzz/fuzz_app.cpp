@@ -1,0 +1,286 @@
+// libFuzzer target: the whole firmware core (line parser, command parser,
+// state machine, control, calibration, settings) fed with arbitrary bytes,
+// with time, I2C failures and the wheels driven by the same input.
+//
+// Input layout
+//   byte 0          header: bits 0-1 EEPROM image (0 blank, 1 valid defaults,
+//                   2 valid record with fuzzed values from the next 20 bytes,
+//                   3 next 26 bytes raw); bit 2 start the clock 3 s before
+//                   the 32-bit micros() wrap.
+//   then a stream   every byte goes to app_receive (one byte time, 87 us, and
+//                   one app_poll after it), except the escape 0xFE + op:
+//     op 0xFE       a literal 0xFE byte for app_receive
+//     op & 3 == 0   advance time by 1 + (op >> 2) * 5 ms (up to 316 ms)
+//     op & 3 == 1   advance time by (op >> 2) * 500 ms (up to 31.5 s)
+//     op & 3 == 2   I2C: (op >> 2) & 3 = 0 healthy, 1 all transfers fail,
+//                   2/3 every ((op >> 4) + 2)-th transfer fails
+//     op & 3 == 3   wheel (op >> 2) & 3: (op >> 4) & 3 = 0 lock, 1 unlock,
+//                   2/3 turn by hand by +/-((op >> 6) + 1) * 997 ticks
+//
+// Invariants, checked after every app_receive and app_poll call:
+//   - robot_state() is one of the six states;
+//   - in IDLE and ERROR every motor was last commanded 0 (braked);
+//   - output is whole lines only (nothing pending after a call), printable
+//     ASCII, CR LF endings, <= 80 characters, each one of the documented
+//     forms (line_forms.cpp);
+//   - a line longer than 31 characters is answered ERROR: Buffer overflow;
+//   - VELOCITY never outlives its watchdog: <= 200 ms + one control period
+//     (+ the fuzz clock's step) after the last accepted VEL;
+//   - MOVING never outlives the 30 s move timeout (+ one period + step);
+//   - port_set_motor gets wheel 0..3 and pwm -255..255; EEPROM access in range.
+// After the input, a liveness epilogue with I2C healthy: STOP answers DONE
+// and leaves IDLE with all motors 0; idle ENC comes within 1.1 s; a VEL gets
+// OK; without further VEL the watchdog fires, brakes and latches ERROR;
+// STOP answers DONE again. Sanitizers (ASan, UBSan) catch memory errors and
+// undefined behaviour on the way. Hangs: libFuzzer's -timeout; all loops here
+// are bounded (simulated time per input is capped at kMaxSimUs).
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "config.h"
+#include "core/app.h"
+#include "core/robot.h"
+#include "core/settings.h"
+#include "fuzz_port.h"
+
+namespace {
+
+using fuzz::port;
+
+const uint32_t kByteTimeUs = 87;            // one byte at 115200 8N1
+const uint64_t kMaxSimUs = 90ull * 1000000; // per input: room for CALIB (~40 s) or a timeout
+const uint32_t kFineStepUs = 1000;
+const uint32_t kCoarseStepUs = 5000;
+// Watchdog and move timeout are checked on the control tick; allow one
+// period plus the clock step after their deadline.
+const uint32_t kTickSlackUs = CONTROL_PERIOD_US + kCoarseStepUs;
+
+struct Harness {
+  uint64_t sim_us;          // simulated time used by this input
+  uint32_t last_vel_us;     // last VEL the firmware accepted
+  uint32_t move_start_us;   // last MOVE cmd ack
+  // Mirror of the firmware's line framing (31 chars, overflow discards).
+  char line[LINE_BUFFER_SIZE];
+  uint8_t line_length;
+  bool line_overflow;
+};
+Harness h;
+
+bool elapsed_over(uint32_t since, uint32_t limit) {
+  return uint32_t(port.now_us - since) > limit;
+}
+
+void check_state(const char *where) {
+  const RobotState state = robot_state();
+  if (state > STATE_ERROR) fuzz::violation("invalid state after", where);
+  if (port.line_length != 0 || port.pending_cr) fuzz::violation("partial output line after", where);
+  if (state == STATE_IDLE || state == STATE_ERROR) {
+    for (uint8_t w = 0; w < 4; ++w) {
+      if (port.requested_pwm[w] != 0) fuzz::violation("motor not braked in IDLE/ERROR after", where);
+    }
+#ifdef FUZZ_CHECK_CHIP_BRAKE
+    // Stricter: with a healthy bus the chip itself must hold 0 once a
+    // control tick has passed (a brake lost to an I2C failure is retried).
+    static uint32_t healthy_since;
+    if (port.i2c_mode != fuzz::I2C_HEALTHY) healthy_since = port.now_us;
+    else if (elapsed_over(healthy_since, kTickSlackUs)) {
+      for (uint8_t w = 0; w < 4; ++w) {
+        if (port.chip_pwm[w] != 0) fuzz::violation("chip still drives a motor in IDLE/ERROR after", where);
+      }
+    }
+#endif
+  }
+  if (state == STATE_VELOCITY && elapsed_over(h.last_vel_us, VEL_WATCHDOG_US + kTickSlackUs)) {
+    fuzz::violation("VELOCITY outlived the watchdog after", where);
+  }
+  if (state == STATE_MOVING && elapsed_over(h.move_start_us, MOVE_TIMEOUT_US + kTickSlackUs)) {
+    fuzz::violation("MOVING outlived the move timeout after", where);
+  }
+}
+
+void poll() {
+  app_poll();
+  check_state("app_poll");
+}
+
+void advance(uint64_t us) {
+  if (h.sim_us >= kMaxSimUs) return;
+  if (h.sim_us + us > kMaxSimUs) us = kMaxSimUs - h.sim_us;
+  h.sim_us += us;
+  const uint32_t step = us >= 500000 ? kCoarseStepUs : kFineStepUs;
+  while (us > 0) {
+    const uint32_t dt = us < step ? uint32_t(us) : step;
+    fuzz::step_plant(dt);
+    port.now_us += dt;
+    us -= dt;
+    poll();
+  }
+}
+
+void receive(uint8_t byte) {
+  const RobotState before = robot_state();
+  fuzz::clear_seen();
+  app_receive(byte);
+  const RobotState after = robot_state();
+  const uint32_t seen = port.seen;
+
+  // Mirror framing, to know what line the firmware just judged.
+  if (byte == '\n' || byte == '\r') {
+    if (h.line_overflow) {
+      if (!(seen & fuzz::SEEN_OVERFLOW)) fuzz::violation("overlong line not answered with overflow");
+    } else if (h.line_length > 0) {
+      const bool rejected = seen & (fuzz::SEEN_UNKNOWN | fuzz::SEEN_BUSY);
+      if (strncmp(h.line, "VEL,", 4) == 0 && !rejected && after == STATE_VELOCITY) {
+        h.last_vel_us = port.now_us;
+      }
+      if (strcmp(h.line, "STOP") == 0 && (!(seen & fuzz::SEEN_DONE) || after != STATE_IDLE)) {
+        fuzz::violation("STOP did not answer DONE and go IDLE");
+      }
+    }
+    h.line_length = 0;
+    h.line_overflow = false;
+  } else if (!h.line_overflow) {
+    if (h.line_length >= LINE_BUFFER_SIZE - 1) {
+      h.line_overflow = true;
+      h.line_length = 0;
+    } else {
+      h.line[h.line_length++] = byte == 0 ? char(0x7F) : char(byte);
+      h.line[h.line_length] = '\0';
+    }
+  }
+  if (seen & fuzz::SEEN_MOVE_ACK) h.move_start_us = port.now_us;
+  if (after == STATE_VELOCITY && before != STATE_VELOCITY && !(seen & fuzz::SEEN_OK)) {
+    fuzz::violation("entered VELOCITY without OK");
+  }
+  check_state("app_receive");
+  // One byte time on the wire before the next byte can arrive.
+  fuzz::step_plant(kByteTimeUs);
+  port.now_us += kByteTimeUs;
+  h.sim_us += kByteTimeUs;
+  poll();
+}
+
+void send_text(const char *text) {
+  for (const char *p = text; *p; ++p) receive(uint8_t(*p));
+}
+
+void control(uint8_t op) {
+  switch (op & 3u) {
+  case 0:
+    advance(uint64_t(1000) + uint64_t(op >> 2) * 5000);
+    break;
+  case 1:
+    advance(uint64_t(op >> 2) * 500000);
+    break;
+  case 2: {
+    const uint8_t mode = (op >> 2) & 3u;
+    port.i2c_mode = mode == 0 ? fuzz::I2C_HEALTHY : (mode == 1 ? fuzz::I2C_FAIL_ALL : fuzz::I2C_FAIL_EVERY);
+    port.i2c_every = uint8_t((op >> 4) + 2);
+    break;
+  }
+  default: {
+    const uint8_t wheel = (op >> 2) & 3u;
+    const uint8_t action = (op >> 4) & 3u;
+    const int32_t ticks = int32_t((op >> 6) + 1) * 997;
+    if (action == 0) port.locked[wheel] = true;
+    else if (action == 1) port.locked[wheel] = false;
+    else fuzz::turn_by_hand(wheel, action == 2 ? ticks : -ticks);
+    break;
+  }
+  }
+}
+
+size_t setup_eeprom(uint8_t header, const uint8_t *data, size_t size) {
+  const uint8_t mode = header & 3u;
+  if (mode == 1) {
+    Calibration cal;
+    settings_defaults(cal);
+    settings_save(cal);
+    return 0;
+  }
+  if (mode == 2) {
+    if (size < 20) return 0;
+    Calibration cal;
+    for (uint8_t i = 0; i < 4; ++i) {
+      cal.max_fwd[i] = uint16_t(data[2 * i] | (data[2 * i + 1] << 8));
+      cal.max_rev[i] = uint16_t(data[8 + 2 * i] | (data[9 + 2 * i] << 8));
+      cal.dead_zone[i] = data[16 + i];
+    }
+    settings_save(cal);
+    return 20;
+  }
+  if (mode == 3) {
+    const size_t n = size < SETTINGS_RECORD_SIZE ? size : SETTINGS_RECORD_SIZE;
+    memcpy(port.eeprom + SETTINGS_EEPROM_ADDR, data, n);
+    return n;
+  }
+  return 0;
+}
+
+void expect(bool condition, const char *what) {
+  if (!condition) fuzz::violation("epilogue:", what);
+}
+
+// After arbitrary input the firmware must still do its basic job.
+void epilogue() {
+  port.i2c_mode = fuzz::I2C_HEALTHY;
+  for (uint8_t w = 0; w < 4; ++w) port.locked[w] = false;
+  h.sim_us = 0; // the epilogue always gets its time
+  receive('\n'); // end whatever line was in progress
+  send_text("STOP\n"); // receive() checks DONE + IDLE
+  expect(robot_state() == STATE_IDLE, "STOP leaves IDLE");
+  uint32_t seen = 0;
+  for (int i = 0; i < 11; ++i) {
+    fuzz::clear_seen();
+    advance(100000);
+    seen |= port.seen;
+  }
+  expect(seen & fuzz::SEEN_ENC, "idle ENC within 1.1 s");
+  fuzz::clear_seen();
+  send_text("VEL,100,0,0");
+  receive('\n');
+  expect(port.seen & fuzz::SEEN_OK, "first VEL answers OK");
+  expect(robot_state() == STATE_VELOCITY, "VEL enters VELOCITY");
+  seen = 0;
+  for (int i = 0; i < 26; ++i) {
+    fuzz::clear_seen();
+    advance(10000);
+    seen |= port.seen;
+  }
+  expect(seen & fuzz::SEEN_WATCHDOG, "watchdog fires 260 ms after the last VEL");
+  expect(robot_state() == STATE_ERROR, "watchdog latches ERROR");
+  for (uint8_t w = 0; w < 4; ++w) expect(port.chip_pwm[w] == 0, "watchdog brakes every motor");
+  send_text("STOP\n");
+}
+
+} // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
+  if (size == 0) return 0;
+  const uint8_t header = data[0];
+  ++data;
+  --size;
+  fuzz::reset((header & 4u) ? 0xFFFFFFFFu - 3000000u : 1000u);
+  memset(&h, 0, sizeof h);
+  const size_t used = setup_eeprom(header, data, size);
+  data += used;
+  size -= used;
+
+  app_init();
+  h.last_vel_us = port.now_us;
+  h.move_start_us = port.now_us;
+  check_state("app_init");
+
+  for (size_t i = 0; i < size; ++i) {
+    if (data[i] == 0xFE && i + 1 < size) {
+      const uint8_t op = data[++i];
+      if (op == 0xFE) receive(0xFE);
+      else control(op);
+    } else {
+      receive(data[i]);
+    }
+  }
+  epilogue();
+  return 0;
+}

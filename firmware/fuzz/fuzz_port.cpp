@@ -1,0 +1,137 @@
+#include "fuzz_port.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "core/port.h"
+#include "line_forms.h"
+
+namespace fuzz {
+
+Port port;
+
+void reset(uint32_t start_us) {
+  memset(&port, 0, sizeof port);
+  port.now_us = start_us;
+  memset(port.eeprom, 0xFF, sizeof port.eeprom);
+}
+
+// Roughly the real motor: 150 ticks per 20 ms at PWM 255 (7.5 ticks/ms), no
+// dead zone or lag; enough to make moves progress, finish and stall.
+void step_plant(uint32_t dt_us) {
+  for (uint8_t w = 0; w < 4; ++w) {
+    if (port.locked[w]) continue;
+    // milli-ticks per microsecond = pwm * 7.5 / 255 / 1000 * 1000
+    port.position_mticks[w] += int64_t(port.chip_pwm[w]) * int64_t(dt_us) * 75 / 2550;
+  }
+}
+
+void turn_by_hand(uint8_t wheel, int32_t ticks) {
+  port.position_mticks[wheel & 3] += int64_t(ticks) * 1000;
+}
+
+int32_t count(uint8_t wheel) {
+  // Floor division so negative positions count like a real encoder.
+  const int64_t m = port.position_mticks[wheel];
+  const int64_t ticks = m >= 0 ? m / 1000 : -((-m + 999) / 1000);
+  return int32_t(ticks - port.zero_offset[wheel]);
+}
+
+void clear_seen() { port.seen = 0; }
+
+void violation(const char *what, const char *detail) {
+  fprintf(stderr, "INVARIANT VIOLATED: %s %s (t=%u us)\n", what, detail, port.now_us);
+  abort();
+}
+
+namespace {
+
+// FUZZ_ECHO=1 prints every firmware line with its time (to check seeds).
+bool echo_lines() {
+  static const bool echo = getenv("FUZZ_ECHO") != nullptr;
+  return echo;
+}
+
+void line_complete() {
+  port.line[port.line_length] = '\0';
+  if (echo_lines()) fprintf(stderr, "%10u  %s\n", port.now_us, port.line);
+  const uint32_t kind = classify_line(port.line);
+  if (kind == 0) violation("undocumented output line:", port.line);
+  port.seen |= kind;
+  ++port.lines_total;
+  port.line_length = 0;
+}
+
+} // namespace
+
+} // namespace fuzz
+
+// ---- core/port.h ----
+
+using fuzz::port;
+
+void port_write_char(char c) {
+  const unsigned char byte = static_cast<unsigned char>(c);
+  if (port.pending_cr) {
+    if (byte != '\n') fuzz::violation("CR not followed by LF");
+    port.pending_cr = false;
+    fuzz::line_complete();
+    return;
+  }
+  if (byte == '\r') {
+    port.pending_cr = true;
+    return;
+  }
+  if (byte == '\n') fuzz::violation("bare LF (line must end with CR LF)");
+  if (byte < 0x20 || byte > 0x7E) {
+    char hex[8];
+    snprintf(hex, sizeof hex, "0x%02x", byte);
+    fuzz::violation("non-printable output byte", hex);
+  }
+  if (port.line_length >= fuzz::kMaxLine) fuzz::violation("output line longer than 80 chars");
+  port.line[port.line_length++] = char(byte);
+}
+
+void port_write_flash(const FlashStr *s) {
+  for (const char *p = reinterpret_cast<const char *>(s); *p; ++p) port_write_char(*p);
+}
+
+uint32_t port_micros() { return port.now_us; }
+
+void port_read_encoders(int32_t counts[4]) {
+  for (uint8_t w = 0; w < 4; ++w) counts[w] = fuzz::count(w);
+}
+
+void port_zero_encoders() {
+  for (uint8_t w = 0; w < 4; ++w) {
+    port.zero_offset[w] += fuzz::count(w);
+  }
+}
+
+bool port_set_motor(uint8_t wheel, int16_t pwm) {
+  if (wheel > 3) fuzz::violation("port_set_motor: wheel index out of range");
+  if (pwm < -255 || pwm > 255) fuzz::violation("port_set_motor: pwm out of -255..255");
+  ++port.motor_writes;
+  port.requested_pwm[wheel] = pwm;
+  bool ok = true;
+  if (port.i2c_mode == fuzz::I2C_FAIL_ALL) ok = false;
+  if (port.i2c_mode == fuzz::I2C_FAIL_EVERY && port.i2c_every != 0 &&
+      port.motor_writes % port.i2c_every == 0) {
+    ok = false;
+  }
+  if (ok) port.chip_pwm[wheel] = pwm;
+  return ok;
+}
+
+void port_storage_read(uint16_t addr, uint8_t *dst, uint16_t len) {
+  if (uint32_t(addr) + len > sizeof port.eeprom) fuzz::violation("EEPROM read out of range");
+  memcpy(dst, &port.eeprom[addr], len);
+}
+
+void port_storage_write(uint16_t addr, const uint8_t *src, uint16_t len) {
+  if (uint32_t(addr) + len > sizeof port.eeprom) fuzz::violation("EEPROM write out of range");
+  memcpy(&port.eeprom[addr], src, len);
+}
+
+void port_heartbeat() { ++port.heartbeats; }
