@@ -46,7 +46,7 @@ class Sim:
 
     def open(self):
         """Open the serial link (resets the MCU like a real Uno)."""
-        self.ser = serial.Serial(self.link, 115200, timeout=0.05)
+        self.ser = serial.Serial(self.link, 115200, timeout=0.005)
         return self
 
     def read(self, seconds):
@@ -190,14 +190,20 @@ def check_faults(a):
 
 def check_full_speed(a):
     """No lost encoder count over a minute (sim time) at full speed on all wheels."""
-    # x3: the host's VEL every ~20 ms wall stays well inside the 200 ms watchdog
-    s = Sim(a.sim, a.elf, speed=3).open()
+    # x2: a VEL every ~10 ms wall stays well inside the 200 ms (sim) watchdog
+    # even on a loaded machine
+    s = Sim(a.sim, a.elf, speed=2).open()
     s.read_until('Robot initialized', 3)
     t_end = s.truth()['t'] + a.minute
     out = ''
-    while s.truth()['t'] < t_end:
+    last_check = time.time()
+    while True:
         s.send('VEL,500,0,0')
-        out += s.read(0.02)
+        out += s.read(0.01)
+        if time.time() - last_check > 0.5:
+            last_check = time.time()
+            if s.truth()['t'] >= t_end:
+                break
     errors = [ln for ln in out.splitlines() if ln.startswith('ERROR')]
     s.send('STOP')
     s.read(0.5)
