@@ -9,7 +9,6 @@ and the pose arithmetic in :mod:`ros2_mecbot.odometry`.
 
 import dataclasses
 import math
-import sys
 import threading
 import time
 
@@ -42,7 +41,9 @@ UNUSED_AXIS_COVARIANCE = 1e6
 DEFAULT_COVARIANCE = [1e-3, 1e-3, UNUSED_AXIS_COVARIANCE, UNUSED_AXIS_COVARIANCE,
                       UNUSED_AXIS_COVARIANCE, 1e-2]
 ODOM_FILL_PERIOD_S = 0.05   # publish the held pose at 20 Hz when no fresh sample came
+DEADMAN_CHECK_PERIOD_S = 0.02  # deadman resolution, independent of the VEL re-send rate
 STOP_REPLY_TIMEOUT_S = 1.0
+SHUTDOWN_STOP_TIMEOUT_S = 0.5
 
 # Firmware states as the driver tracks them from the replies it sees.
 FW_UNKNOWN, FW_IDLE, FW_VELOCITY, FW_MOVING = 'unknown', 'idle', 'velocity', 'moving'
@@ -133,6 +134,7 @@ class MecbotDriver(Node):
         self._cmd_time = 0.0        # monotonic time of its arrival
         self._driving = False       # VEL sent since the last STOP
         self._hold = None           # reason the driver refuses to drive, or None
+        self._hold_since = 0.0      # monotonic time the hold began
         self._fw_state = FW_UNKNOWN
         self._last_error = ''
         self._calibrating = False
@@ -172,6 +174,7 @@ class MecbotDriver(Node):
                             callback_group=self._calib_group)
 
         self.create_timer(1.0 / p('vel_rate'), self._on_vel_timer)
+        self.create_timer(DEADMAN_CHECK_PERIOD_S, self._on_deadman_timer)
         self.create_timer(ODOM_FILL_PERIOD_S, self._on_odom_fill_timer)
         self.create_timer(p('diagnostics_period'), self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -240,27 +243,41 @@ class MecbotDriver(Node):
             self._send_stop()
             return
         with self._lock:
+            quiet = now - max(self._cmd_time, self._hold_since) > self._param('cmd_vel_timeout')
             self._cmd, self._cmd_time = wire, now
             if self._hold and wire == (0, 0, 0):
                 self._release_hold('zero command received')
+            elif self._hold and quiet:
+                # A fresh command after a quiet spell: the operator has taken over again.
+                self._release_hold('cmd_vel was quiet before this command')
         self._drive(wire)
 
     def _on_vel_timer(self):
-        with self._lock:
-            cmd, age = self._cmd, time.monotonic() - self._cmd_time
-        if cmd is None:
-            return
-        if age > self._param('cmd_vel_timeout'):
+        if not self._check_deadman():
             with self._lock:
-                self._cmd = None
-                driving = self._driving
-                if self._hold:
-                    self._release_hold('cmd_vel quiet')
-            if driving:
-                self.get_logger().info('no cmd_vel for %.2f s: stopping' % age)
-                self._send_stop()
-            return
-        self._drive(cmd)
+                cmd = self._cmd
+            if cmd is not None:
+                self._drive(cmd)
+
+    def _on_deadman_timer(self):
+        self._check_deadman()
+
+    def _check_deadman(self):
+        """Send STOP once when cmd_vel has been quiet too long; True if it expired."""
+        with self._lock:
+            if self._cmd is None:
+                return True
+            age = time.monotonic() - self._cmd_time
+            if age <= self._param('cmd_vel_timeout'):
+                return False
+            self._cmd = None
+            driving = self._driving
+            if self._hold:
+                self._release_hold('cmd_vel quiet')
+        if driving:
+            self.get_logger().info('no cmd_vel for %.2f s: stopping' % age)
+            self._send_stop()
+        return True
 
     def _drive(self, wire):
         """Send one VEL unless something forbids driving now."""
@@ -349,6 +366,7 @@ class MecbotDriver(Node):
                 # Stall, timeout, I2C: do not drive through it; the operator releases
                 # the command (zero or quiet cmd_vel) before the driver drives again.
                 self._hold = 'firmware error: %s' % event.text
+                self._hold_since = time.monotonic()
         if event.kind == 'Watchdog':
             self.get_logger().warning('firmware watchdog tripped; recovering on the next '
                                       'command')
@@ -527,6 +545,7 @@ class MecbotDriver(Node):
             self._cmd = None
             self._driving = False
             self._hold = 'stop service called'
+            self._hold_since = time.monotonic()
         reply = self._request(proto.stop(), lambda e: isinstance(e, proto.Done),
                               STOP_REPLY_TIMEOUT_S)
         response.success = reply is not None
@@ -554,9 +573,12 @@ class MecbotDriver(Node):
         try:
             self._send_stop()  # CALIB starts only from IDLE
             self.get_logger().info('calibration started (about 40 s, the wheels will turn)')
-            finished = (proto.CalibAborted, proto.Busy, proto.CalibSaved)
-            reply = self._request(proto.calib(), lambda e: isinstance(e, finished),
-                                  self._param('calibrate_timeout'))
+            finished = (proto.CalibAborted, proto.Busy, proto.CalibSaved, proto.Ready)
+            reply = self._request(
+                proto.calib(),
+                lambda e: isinstance(e, finished) or (isinstance(e, proto.FirmwareError)
+                                                      and e.latching),
+                self._param('calibrate_timeout'))
             response.success = isinstance(reply, proto.CalibSaved)
             if response.success:
                 with self._lock:
@@ -564,6 +586,8 @@ class MecbotDriver(Node):
                 response.message = 'calibration saved: %s' % values
             elif reply is None:
                 response.message = 'calibration did not finish in time'
+            elif isinstance(reply, proto.FirmwareError):
+                response.message = 'calibration failed: ERROR: %s' % reply.text
             else:
                 response.message = 'calibration ended: %s' % type(reply).__name__
             self.get_logger().info(response.message)
@@ -575,9 +599,18 @@ class MecbotDriver(Node):
     # ---- shutdown -------------------------------------------------------------
 
     def shutdown(self):
-        """Stop the robot, then close the port (safe to call more than once)."""
+        """Stop the robot, then close the port (safe to call more than once).
+
+        Waits (briefly) for the firmware's DONE so the STOP surely left the
+        port before it is closed.
+        """
+        with self._lock:
+            self._cmd = None
+            self._hold = 'shutting down'
         try:
-            self._link.send(proto.stop())
+            if self._link.is_connected:
+                self._request(proto.stop(), lambda e: isinstance(e, proto.Done),
+                              SHUTDOWN_STOP_TIMEOUT_S)
         finally:
             self._link.close()
 
@@ -591,13 +624,11 @@ def main(args=None):
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
-    except KeyboardInterrupt:
-        pass
-    except ExternalShutdownException:
-        sys.exit(1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C / SIGTERM: rclpy's handler shut the context down
     finally:
         if node is not None:
-            node.shutdown()
+            node.shutdown()  # STOP first, before anything else is torn down
             node.destroy_node()
         rclpy.try_shutdown()
 

@@ -35,7 +35,7 @@ import sysconfig
 import tempfile
 
 PACKAGE = 'tf2_msgs'
-IDL = '''\
+IDL = """\
 // generated from rosidl_adapter/resource/msg.idl.em
 // with input from tf2_msgs/msg/TFMessage.msg
 // generated code does not contain a copyright notice
@@ -49,7 +49,7 @@ module tf2_msgs {
     };
   };
 };
-'''
+"""
 MSG = 'geometry_msgs/TransformStamped[] transforms\n'
 TYPESUPPORTS = ('c', 'introspection_c', 'fastrtps_c')
 

@@ -1,35 +1,338 @@
-"""The driver on the simulated robot: cmd_vel in, odometry out, against the true pose."""
+"""The driver on the simulated robot (real firmware in simavr, over its pty).
 
+cmd_vel in, odometry and joint states out, checked against the simulator's
+ground truth; deadman, bad input, watchdog recovery, unplug, reset, services,
+diagnostics, namespacing and shutdown. Bounds are generous: other jobs may
+load the machine.
+"""
+
+import math
 import time
 
-from geometry_msgs.msg import Twist
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+import pytest
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
-from conftest import needs_sim, wait_until
+from conftest import (angle_diff, first_braked_after, is_braked, is_driving, needs_sim,
+                      Teleop, wait_until, yaw_of)
+from ros2_mecbot import protocol as proto
 
 pytestmark = needs_sim
 
 
-def drive(ros, vx=0.0, vy=0.0, wz=0.0, seconds=1.0, rate=20.0):
-    """Publish one Twist at `rate` Hz for `seconds`."""
-    pub = ros.probe.create_publisher(Twist, 'cmd_vel', 10)
-    msg = Twist()
-    msg.linear.x, msg.linear.y, msg.angular.z = vx, vy, wz
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        pub.publish(msg)
-        time.sleep(1.0 / rate)
+def diag_values(msg):
+    """Return (level, message, {key: value}) of the driver's status in a DiagnosticArray."""
+    status = msg.status[0]
+    return status.level, status.message, {kv.key: kv.value for kv in status.values}
 
 
-def test_cmd_vel_drives_and_odom_follows_true_pose(ros, sim, driver):
+def max_step(odom_msgs):
+    """Return the largest position change between consecutive odom messages (m)."""
+    steps = [0.0]
+    for (_, a), (_, b) in zip(odom_msgs, odom_msgs[1:]):
+        pa, pb = a.pose.pose.position, b.pose.pose.position
+        steps.append(math.hypot(pb.x - pa.x, pb.y - pa.y))
+    return max(steps)
+
+
+def wait_driving(sim, timeout=5.0):
+    """Wait until the true wheels are driven."""
+    wait_until(lambda: is_driving(sim.truth()), timeout, 'robot driving (truth duty)')
+
+
+def wait_stopped(driver, sim, timeout=5.0):
+    """Wait for the firmware to be idle and the true wheels to stand still."""
+    wait_until(lambda: driver.firmware_state == 'idle', timeout, 'firmware idle')
+    wait_until(lambda: all(abs(r) < 1.0 for r in sim.truth()['wheel_rate']), timeout,
+               'wheels at rest (truth)')
+
+
+MOTIONS = {
+    'straight': (0.2, 0.0, 0.0),
+    'strafe': (0.0, 0.15, 0.0),
+    'rotate': (0.0, 0.0, 0.8),
+}
+
+
+@pytest.mark.parametrize('odom_source', ['odom', 'encoders'])
+@pytest.mark.parametrize('motion', sorted(MOTIONS))
+def test_cmd_vel_motion_and_odom_match_true_pose(ros, sim, driver_factory, motion,
+                                                 odom_source):
+    driver = driver_factory(odom_source=odom_source)
     odom = ros.collect(Odometry, 'odom')
-    drive(ros, vx=0.2, seconds=2.0)
-    wait_until(lambda: driver.firmware_state == 'idle', 3.0, 'deadman STOP')
+    teleop = Teleop(ros).start(*MOTIONS[motion])
+    time.sleep(2.5)
+    teleop.stop()
+    wait_stopped(driver, sim)
     time.sleep(0.3)
     truth = sim.truth()
-    last = odom[-1][1].pose.pose.position
-    assert truth['x'] > 0.3, 'the robot did not move: %r' % truth
-    assert abs(last.x - truth['x']) < 0.02 * truth['x'] + 0.005
-    assert abs(last.y - truth['y']) < 0.01
-    assert odom[-1][1].header.frame_id == 'odom'
-    assert odom[-1][1].child_frame_id == 'base_link'
+    last = odom[-1][1]
+    pos, yaw = last.pose.pose.position, yaw_of(last.pose.pose.orientation)
+    print('%s/%s: odom (%.4f, %.4f, %.4f) truth (%.4f, %.4f, %.4f)'
+          % (motion, odom_source, pos.x, pos.y, yaw, truth['x'], truth['y'], truth['theta']))
+    vx, vy, wz = MOTIONS[motion]
+    travelled = math.hypot(truth['x'], truth['y'])
+    if motion == 'rotate':
+        assert truth['theta'] > 1.0, 'the robot did not turn: %r' % truth
+        assert travelled < 0.02
+    else:
+        assert travelled > 0.25, 'the robot did not move: %r' % truth
+        heading = math.atan2(truth['y'], truth['x'])
+        assert abs(angle_diff(heading, math.atan2(vy, vx))) < 0.1
+    assert abs(pos.x - truth['x']) < 0.03 * travelled + 0.01
+    assert abs(pos.y - truth['y']) < 0.03 * travelled + 0.01
+    assert abs(angle_diff(yaw, truth['theta'])) < 0.03 * abs(truth['theta']) + 0.02
+    assert last.header.frame_id == 'odom' and last.child_frame_id == 'base_link'
+    assert max_step(odom) < 0.05
+
+
+def test_twist_stamped_drives(ros, sim, driver_factory):
+    driver = driver_factory(cmd_vel_stamped=True)
+    odom = ros.collect(Odometry, 'odom')
+    teleop = Teleop(ros, stamped=True).start(0.2)
+    wait_driving(sim)
+    time.sleep(1.0)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    assert sim.truth()['x'] > 0.15
+    assert odom[-1][1].pose.pose.position.x > 0.15
+
+
+def test_deadman_stops_and_brakes(ros, sim, driver):
+    teleop = Teleop(ros).start(0.3)
+    wait_driving(sim)
+    time.sleep(0.5)
+    last = teleop.stop()
+    t_last = sim.truth()['t']  # sim time of the last publish (a few ms after it)
+    braked = first_braked_after(sim, t_last)
+    assert braked is not None, 'never braked after cmd_vel stopped'
+    delay = braked['t'] - t_last
+    print('deadman: braked %.3f s after the last cmd_vel (cmd_vel_timeout 0.5 s)' % delay)
+    # STOP, not the firmware watchdog: that would be ~0.2 s after the last VEL.
+    assert 0.4 < delay < 0.5 + 0.3
+    wait_stopped(driver, sim)
+    assert driver._stats['watchdog_trips'] == 0
+    assert time.monotonic() - last < 3.0
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
+def test_nan_or_inf_cmd_vel_stops_without_exception(ros, sim, driver, bad):
+    teleop = Teleop(ros).start(0.25)
+    wait_driving(sim)
+    teleop.stop()
+    t_bad = sim.truth()['t']
+    teleop.publish_once(0.25, bad, 0.0)
+    braked = first_braked_after(sim, t_bad)
+    assert braked is not None and braked['t'] - t_bad < 0.3, 'bad input did not stop at once'
+    wait_stopped(driver, sim)
+    assert driver._stats['rejected_cmd_vel'] == 1
+    assert driver._link.stats.callback_errors == 0
+    # Still in service afterwards.
+    teleop.start(0.25)
+    wait_driving(sim)
+    teleop.stop()
+    wait_stopped(driver, sim)
+
+
+def test_watchdog_recovery_while_commands_flow(ros, sim, driver, monkeypatch):
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    link = driver._link
+    real_send = link.send_latest_velocity
+    # The link stalls for 0.6 s (a slow USB hub, a starved process): no VEL on the wire.
+    monkeypatch.setattr(link, 'send_latest_velocity', lambda command: False)
+    wait_until(lambda: driver._stats['watchdog_trips'] >= 1, 3.0, 'ERROR: Watchdog')
+    assert is_braked(sim.truth())
+    monkeypatch.setattr(link, 'send_latest_velocity', real_send)
+    wait_until(lambda: driver.firmware_state == 'velocity', 3.0, 'driver recovered')
+    wait_driving(sim)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    assert driver._hold is None
+
+
+def test_unplug_replug_reports_and_drives_again(ros, sim, driver):
+    diags = ros.collect(DiagnosticArray, '/diagnostics')
+    odom = ros.collect(Odometry, 'odom')
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    sim.control('unplug 2')
+    wait_until(lambda: driver.link_state == 'disconnected', 3.0, 'link disconnected')
+    wait_until(lambda: any(diag_values(m)[2].get('link') == 'disconnected'
+                           and diag_values(m)[0] == DiagnosticStatus.ERROR
+                           for _, m in diags), 4.0, 'disconnected in /diagnostics')
+    braked = first_braked_after(sim, 0.0)
+    assert braked is not None, 'robot kept driving while unplugged'
+    wait_until(lambda: driver.link_state == 'connected', 10.0, 'link reconnected')
+    x_before = sim.truth()['x']
+    wait_driving(sim, timeout=5.0)
+    time.sleep(1.0)
+    assert sim.truth()['x'] > x_before + 0.1, 'not driving after replug'
+    teleop.stop()
+    wait_stopped(driver, sim)
+    assert driver._link.stats.reconnects >= 1
+    assert max_step(odom) < 0.05, 'odometry jumped'
+
+
+def test_firmware_reset_while_driving_recovers_without_odom_jump(ros, sim, driver):
+    odom = ros.collect(Odometry, 'odom')
+    joints = ros.collect(JointState, 'joint_states')
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    time.sleep(0.5)
+    resets = driver._stats['firmware_resets']
+    sim.control('reset')
+    wait_until(lambda: driver._stats['firmware_resets'] > resets, 3.0, 'READY seen')
+    wait_until(lambda: driver.firmware_state == 'velocity', 3.0, 'driving again')
+    time.sleep(1.0)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    truth = sim.truth()
+    pos = odom[-1][1].pose.pose.position
+    assert max_step(odom) < 0.05, 'odometry jumped'
+    # A reset loses at most the motion of the lines in flight.
+    assert abs(pos.x - truth['x']) < 0.05 * truth['x'] + 0.03
+    fl = [m.position[0] for _, m in joints]
+    assert all(b >= a - 1e-9 for a, b in zip(fl, fl[1:])), 'wheel angle went backwards'
+
+
+def test_joint_states_continuous_across_position_move(ros, sim, driver):
+    joints = ros.collect(JointState, 'joint_states')
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    time.sleep(1.0)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    before = joints[-1][1].position[0]
+    assert before > 1.0
+    resets = []
+    driver._waiters.append(type('W', (), {'offer': lambda self, e: resets.append(e)
+                                          if isinstance(e, proto.EncReset) else None})())
+    assert driver._link.send(proto.move('FWD', 120, 3000))  # ENC_RESET, then counts from 0
+    wait_until(lambda: resets, 3.0, 'ENC_RESET')
+    wait_until(lambda: driver.firmware_state == 'idle', 15.0, 'move DONE')
+    time.sleep(1.2)
+    after = joints[-1][1].position[0]
+    fl = [m.position[0] for _, m in joints]
+    assert all(b >= a - 1e-9 for a, b in zip(fl, fl[1:])), 'wheel angle jumped back'
+    ticks_rad = 2 * math.pi / proto.ENCODER_CPR
+    assert after - before == pytest.approx(3000 * ticks_rad, rel=0.1)
+    assert joints[-1][1].name[0] == 'front_left_wheel_joint'
+
+
+def call_stop(ros):
+    """Call the stop service and return the response."""
+    response = ros.call(Trigger, 'stop')
+    assert response is not None, 'stop service did not answer'
+    return response
+
+
+def test_stop_service_idle_velocity_error(ros, sim, driver):
+    assert call_stop(ros).success                      # idle
+    time.sleep(0.7)  # cmd_vel quiet for longer than cmd_vel_timeout since the stop
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    t0 = sim.truth()['t']
+    response = call_stop(ros)                          # velocity
+    assert response.success
+    braked = first_braked_after(sim, t0)
+    assert braked is not None and braked['t'] - t0 < 0.15
+    time.sleep(0.5)
+    assert is_braked(sim.truth()), 'cmd_vel drove through the stop'
+    level, message, _ = diag_values(_next_diag(ros))
+    assert level == DiagnosticStatus.WARN and 'held' in message
+    teleop.command(0.0)                                # a zero command releases the hold
+    time.sleep(0.3)
+    assert driver._hold is None
+    teleop.stop()
+    wait_stopped(driver, sim)  # the deadman's STOP has gone out
+    # error: a VEL sent behind the driver's back lets the firmware watchdog trip
+    assert driver._link.send(proto.vel(100, 0, 0))
+    wait_until(lambda: driver.firmware_state == 'error', 3.0, 'ERROR: Watchdog')
+    assert call_stop(ros).success
+    assert driver.firmware_state == 'idle'
+
+
+def _next_diag(ros, timeout=3.0):
+    diags = ros.collect(DiagnosticArray, '/diagnostics')
+    wait_until(lambda: diags, timeout, '/diagnostics message')
+    return diags[-1][1]
+
+
+def test_reset_odometry(ros, sim, driver):
+    odom = ros.collect(Odometry, 'odom')
+    teleop = Teleop(ros).start(0.2)
+    wait_driving(sim)
+    time.sleep(1.0)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    assert odom[-1][1].pose.pose.position.x > 0.1
+    response = ros.call(Trigger, 'reset_odometry')
+    assert response is not None and response.success
+    n = len(odom)
+    wait_until(lambda: len(odom) > n + 2, 2.0, 'odom after reset')
+    pos = odom[-1][1].pose.pose.position
+    assert abs(pos.x) < 1e-6 and abs(pos.y) < 1e-6
+
+
+def test_diagnostics_content_and_rate(ros, sim, driver):
+    diags = ros.collect(DiagnosticArray, '/diagnostics')
+    teleop = Teleop(ros).start(0.2)
+    time.sleep(3.5)
+    teleop.stop()
+    assert 2 <= len(diags) <= 5, 'expected ~1 Hz, got %d in 3.5 s' % len(diags)
+    level, message, values = diag_values(diags[-1][1])
+    print('diagnostics:', level, message, values)
+    assert level == DiagnosticStatus.OK
+    assert values['link'] == 'connected'
+    assert values['port'] == sim.link
+    assert values['firmware state'] == 'velocity'
+    for key in ('reconnects', 'unrecognised', 'last firmware error', 'watchdog trips',
+                'calibration', 'ODOM rate (Hz, 5 s)'):
+        assert key in values, key
+    assert float(values['ODOM rate (Hz, 5 s)']) > 8.0
+    assert 'fwd' in values['calibration'] or 'defaults' in values['calibration']
+    assert diags[-1][1].status[0].hardware_id == sim.link
+
+
+def test_namespace_robot2(ros, sim, driver_factory):
+    driver = driver_factory(namespace='robot2')
+    odom = ros.collect(Odometry, '/robot2/odom')
+    teleop = Teleop(ros, topic='/robot2/cmd_vel').start(0.2)
+    wait_driving(sim)
+    teleop.stop()
+    wait_stopped(driver, sim)
+    names = dict(ros.probe.get_topic_names_and_types())
+    for topic in ('/robot2/odom', '/robot2/joint_states', '/robot2/cmd_vel', '/diagnostics'):
+        assert topic in names, (topic, sorted(names))
+    assert '/odom' not in names
+    services = dict(ros.probe.get_service_names_and_types())
+    for srv in ('/robot2/stop', '/robot2/calibrate', '/robot2/reset_odometry'):
+        assert srv in services
+    assert odom and odom[-1][1].pose.pose.position.x > 0.05
+
+
+def test_tf_published_when_tf2_msgs_available(ros, sim, driver):
+    tf2 = pytest.importorskip('tf2_msgs.msg')
+    tfs = ros.collect(tf2.TFMessage, '/tf')
+    odom = ros.collect(Odometry, 'odom')
+    wait_until(lambda: len(tfs) > 5 and odom, 3.0, '/tf messages')
+    tf = tfs[-1][1].transforms[0]
+    assert tf.header.frame_id == 'odom' and tf.child_frame_id == 'base_link'
+
+
+def test_shutdown_sends_stop_before_closing(ros, sim, driver):
+    teleop = Teleop(ros).start(0.3)
+    wait_driving(sim)
+    time.sleep(0.3)
+    t0 = sim.truth()['t']
+    driver.shutdown()
+    teleop.stop()
+    braked = first_braked_after(sim, t0)
+    assert braked is not None
+    print('shutdown: braked %.3f s after shutdown() began' % (braked['t'] - t0))
+    # STOP, not the firmware watchdog (>= 0.2 s after the last VEL).
+    assert braked['t'] - t0 < 0.15
+    assert driver.link_state == 'disconnected'
