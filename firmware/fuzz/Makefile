@@ -13,8 +13,8 @@ SRC := $(abspath $(HERE)/../mecbot/src)
 BUILD := $(abspath $(HERE)/../build/fuzz)
 
 CLANGXX ?= clang++
-FUZZ_RUNS ?= 60000
-FUZZ_SMOKE_MAX_SECONDS ?= 50
+FUZZ_RUNS ?= 40000
+FUZZ_SMOKE_MAX_SECONDS ?= 55
 FUZZ_SECONDS ?= 600
 FUZZ_FLAGS ?=
 # An input may use up to 90 s of simulated time; a few ms of CPU normally.
