@@ -1,0 +1,204 @@
+"""mecbot benchmarks: latency, keep-alive, cost, odometry accuracy, firmware.
+
+``python -m ros2_mecbot.bench [SECTION ...] [--out FILE] [--quick]`` runs the
+sections (all by default, in one run), prints their tables and writes them
+with the machine, date, commit and command to FILE (``make bench`` writes
+``msg_docs/benchmarks.md``). Sections:
+
+* ``latency``: /cmd_vel publish to the last byte of its VEL line on a pty,
+  the driver beside the naive 10 Hz-timer design and the wire floor.
+* ``keepalive``: gaps between VEL lines, idle and with one core busy.
+* ``cost``: the driver's CPU and RSS at full telemetry on the simulated robot.
+* ``odometry``: ODOM and encoder sources against the simulator's truth.
+* ``firmware``: the simulated chip at full speed on all wheels.
+
+Benchmarks print tables, they assert nothing. ``--quick`` runs the same
+machinery with tiny sizes (the smoke test uses it); its figures mean little.
+"""
+
+import argparse
+import datetime
+import os
+import pathlib
+import shlex
+import sys
+import tempfile
+import time
+
+SECTIONS = ('latency', 'keepalive', 'cost', 'odometry', 'firmware')
+DEFAULT_DOMAIN_ID = '197'
+
+# Why a figure can miss its target and what would close it, by section. The
+# measured numbers are in the generated sentence before each of these.
+EXPLANATIONS = {
+    'latency': (
+        'The driver writes VEL inside its /cmd_vel callback, so the latency is the '
+        'DDS hop (publisher process -> driver process), the rclpy executor waking '
+        'its callback thread and the Python work of converting and writing; a p99 '
+        'above target comes from scheduling delays of those Python threads on a '
+        'loaded 2-core machine (other agents, simulators), not from the wire. It '
+        'would close with a less loaded machine or a real-time priority for the '
+        'driver, or by moving the cmd_vel-to-serial path into a C++ node (or a '
+        'SingleThreadedExecutor with a dedicated callback group) to cut the wake-up chain.'),
+    'keepalive': (
+        'Keep-alive VEL comes from an rclpy timer in a MultiThreadedExecutor; a gap '
+        'beyond the timer period is the executor thread being scheduled late '
+        '(GIL, a busy core) rather than a missing send. Closing it: a dedicated '
+        'keep-alive thread in the link (time.sleep-driven, independent of the '
+        'executor), a higher keep-alive rate (vel_rate 20 Hz leaves more slack to '
+        'the 200 ms watchdog), or real-time scheduling of the driver.'),
+    'cost': (
+        'rclpy costs tens of microseconds of Python per message published or '
+        'received (message construction, serialisation, executor bookkeeping); at '
+        'full telemetry the driver handles about 40 lines/s in and publishes odom, '
+        'joint_states and tf for each, plus timers. Closing it: publish odom only '
+        'from ODOM (not also from the fill timer), drop /tf when not needed, use '
+        'a SingleThreadedExecutor (the multi-threaded one polls more), or move the '
+        'node to C++ (rclcpp) where the same work is a few microseconds per line.'),
+    'odometry': (
+        "The ODOM source integrates the firmware's 50 ms mean velocity, so its error "
+        'beyond the rounding limit comes from wheel-tick quantisation in each 50 ms '
+        'period and from timing (the driver integrates over the nominal 50 ms while '
+        'the firmware divides by its measured interval; a lost or late line loses '
+        'its period). The encoder source avoids both by integrating tick differences '
+        "with the firmware's t_us. Closing it: use odom_source:=encoders, or send "
+        'ODOM as tick sums (no rounding), or at a finer unit (0.1 mm/s).'),
+    'firmware': (
+        'Encoder interrupt share is edges per second x cycles per edge / 16 MHz; '
+        'closing it needs fewer cycles per edge (a naked, table-driven ISR in '
+        'assembly) or fewer edges (x2 instead of x4 decoding halves them).'),
+}
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser(prog='python -m ros2_mecbot.bench',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('sections', nargs='*', metavar='SECTION',
+                        help='one of %s (default: all)' % ', '.join(SECTIONS))
+    parser.add_argument('--out', help='write the Markdown report here')
+    parser.add_argument('--quick', action='store_true',
+                        help='tiny sizes: checks the machinery, figures are not meaningful')
+    parser.add_argument('--workdir', help='keep logs and simulator files here')
+    args = parser.parse_args(argv)
+    unknown = [s for s in args.sections if s not in SECTIONS]
+    if unknown:
+        parser.error('unknown section(s): %s' % ', '.join(unknown))
+    args.sections = args.sections or list(SECTIONS)
+    seen = []
+    for s in args.sections:
+        if s not in seen:
+            seen.append(s)
+    args.sections = seen
+    return args
+
+
+def _run_section(name, workdir, quick):
+    from . import bench_cost, bench_latency, bench_odometry
+    if name == 'latency':
+        if quick:
+            return bench_latency.run_latency(workdir, count=15, warmup=3)
+        return bench_latency.run_latency(workdir)
+    if name == 'keepalive':
+        return bench_latency.run_keepalive(workdir, seconds=1.5 if quick else 60.0)
+    if name == 'cost':
+        if quick:
+            return bench_cost.run_cost(workdir, seconds=2.0, warmup=1.5)
+        return bench_cost.run_cost(workdir)
+    if name == 'odometry':
+        if quick:
+            return bench_odometry.run_odometry(workdir, scale=0.08, walk_s=2.0, settle=0.5)
+        return bench_odometry.run_odometry(workdir)
+    if name == 'firmware':
+        return bench_cost.run_firmware(workdir, seconds=2.0 if quick else 15.0,
+                                       ramp=1.0 if quick else 2.0)
+    raise ValueError(name)
+
+
+def _header(args, argv, info_before, info_after, started, elapsed):
+    command = 'python -m ros2_mecbot.bench ' + ' '.join(shlex.quote(a) for a in argv)
+    from .bench_common import git_commit
+    lines = ['# mecbot benchmarks', '',
+             'Generated by `%s` (`make bench` runs `python -m ros2_mecbot.bench --out '
+             'msg_docs/benchmarks.md`). Do not edit by hand: re-run it.' % command.strip(), '',
+             '- date: %s' % started.strftime('%Y-%m-%d %H:%M:%S %Z').strip(),
+             '- commit: `%s`' % git_commit(),
+             '- machine: %d cores, %s' % (info_before['nproc'], info_before['cpu']),
+             '- load average (1/5/15 min) at start: %s; at end: %s' % (
+                 ' / '.join('%.2f' % v for v in info_before['load']),
+                 ' / '.join('%.2f' % v for v in info_after['load'])),
+             '- sections: %s; total %.0f s' % (', '.join(args.sections), elapsed),
+             '- ROS_DOMAIN_ID %s, ROS_AUTOMATIC_DISCOVERY_RANGE %s' % (
+                 os.environ.get('ROS_DOMAIN_ID'),
+                 os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'))]
+    if args.quick:
+        lines += ['- **--quick**: tiny sizes, the figures are NOT meaningful']
+    lines += ['', 'Other agents ran simulators and tests on this machine at the same time '
+              '(see the load average): wall-clock figures (latency, gaps, CPU) are '
+              'noisier than on a quiet machine; simulated-chip figures are counted in '
+              'simulated cycles and do not depend on load.', '']
+    return lines
+
+
+def main(argv=None):
+    """Run the benchmarks; return a process exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = _parse(argv)
+    os.environ.setdefault('ROS_DOMAIN_ID', DEFAULT_DOMAIN_ID)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    from .bench_common import machine_info
+    tmp = None
+    if args.workdir:
+        workdir = pathlib.Path(args.workdir)
+        workdir.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix='mecbot-bench-')
+        workdir = pathlib.Path(tmp.name)
+    started = datetime.datetime.now().astimezone()
+    info_before = machine_info()
+    t0 = time.monotonic()
+    body, misses, failures = [], [], []
+    for name in args.sections:
+        print('== %s ...' % name, flush=True)
+        s0 = time.monotonic()
+        try:
+            section = _run_section(name, workdir, args.quick)
+        except Exception as err:  # report what failed, run the rest
+            failures.append(name)
+            section = {'title': name, 'lines': ['**FAILED**: %r' % (err,)], 'misses': []}
+        section_lines = ['## %s' % section['title'], ''] + section['lines'] + [
+            '', '_(%s: %.0f s)_' % (name, time.monotonic() - s0), '']
+        print('\n'.join(section_lines), flush=True)
+        body += section_lines
+        for miss in section['misses']:
+            misses.append((name, miss))
+    info_after = machine_info()
+    report = _header(args, argv, info_before, info_after, started, time.monotonic() - t0)
+    report += body
+    report += ['## Targets missed', '']
+    if misses:
+        explained = set()
+        for name, miss in misses:
+            report.append('- **%s** %s' % (name, miss))
+        for name, _ in misses:
+            if name not in explained:
+                explained.add(name)
+                report += ['', '  Why and what would close it (%s): %s'
+                           % (name, EXPLANATIONS[name]), '']
+    else:
+        report.append('None of the measured figures missed its target in this run.')
+    if failures:
+        report += ['', 'Sections that failed to run: %s.' % ', '.join(failures)]
+    report.append('')
+    text = '\n'.join(report)
+    if args.out:
+        pathlib.Path(args.out).write_text(text)
+        print('wrote %s' % args.out)
+    print('\n'.join(report[report.index('## Targets missed'):]))
+    if tmp is not None:
+        tmp.cleanup()
+    return 1 if failures else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

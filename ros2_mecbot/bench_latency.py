@@ -1,0 +1,276 @@
+"""Benchmarks on the wire: cmd_vel-to-VEL latency and the VEL keep-alive gaps.
+
+The driver (and, beside it, the naive timer-only design) runs as a
+subprocess on a pty whose master end this process holds (:class:`PtyRig`).
+Each /cmd_vel carries a distinct value, so each VEL line on the wire is
+matched to the publish that caused it. Times are CLOCK_MONOTONIC in both
+processes. Run alone: ``python -m ros2_mecbot.bench latency`` (or
+``keepalive``).
+
+The driver has no switch that makes it send only from its 10 Hz timer, so
+the naive design is a minimal node in this module (:func:`naive_node_main`)
+that uses the same :class:`~ros2_mecbot.link.SerialLink`, keeps the latest
+command and writes it from a 10 Hz timer only.
+"""
+
+import sys
+import time
+
+from . import protocol as proto
+from .bench_common import (
+    BusyCore, ChildProcess, driver_process, fmt, percentile, PtyRig, RosClient, table,
+    wait_for, wire_time_s,
+)
+
+LATENCY_TARGET_MS = 3.0
+GAP_TARGET_MS = 120.0
+WATCHDOG_MS = proto.WATCHDOG_S * 1000.0
+NAIVE_RATE_HZ = 10.0
+KEEPALIVE_INPUT_HZ = 4.0  # slower than the 10 Hz keep-alive: the timer must carry the link
+
+
+def command_values(serial):
+    """Return a distinct (vx, vy) in m/s for command number serial (no wheel saturation)."""
+    return ((serial % 300 + 1) / 1000.0, (serial // 300 % 100) / 1000.0)
+
+
+class _Commander:
+    """Publishes distinct Twist commands on one topic and remembers when."""
+
+    def __init__(self, ros, topic):
+        from geometry_msgs.msg import Twist
+        self._twist = Twist
+        self.pub = ros.node.create_publisher(Twist, topic, 10)
+        self.serial = 0
+        self.sent = {}  # wire tuple -> publish time
+
+    def publish_next(self):
+        vx, vy = command_values(self.serial)
+        self.serial += 1
+        msg = self._twist()
+        msg.linear.x, msg.linear.y = vx, vy
+        wire = proto.twist_to_wire(vx, vy, 0.0)
+        now = time.monotonic()
+        self.pub.publish(msg)
+        self.sent[wire] = now
+        return now
+
+    def run(self, rate_hz, count):
+        """Publish count commands at rate_hz on an absolute schedule; return (t0, t_last)."""
+        period = 1.0 / rate_hz
+        start = time.monotonic()
+        first = last = None
+        for i in range(count):
+            delay = start + i * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            last = self.publish_next()
+            first = first if first is not None else last
+        return first, last
+
+
+def _latencies(rig, sent_window, since, until):
+    """Return (latencies ms, matched, line bytes) of the first VEL carrying each command."""
+    first_seen = {}
+    sizes = []
+    for t, values, nbytes in rig.vel_lines(since, until):
+        if values in sent_window and values not in first_seen:
+            first_seen[values] = t
+            sizes.append(nbytes)
+    lat = [(first_seen[v] - sent_window[v]) * 1000.0 for v in first_seen]
+    return lat, len(first_seen), sizes
+
+
+def _gaps_ms(rig, since, until):
+    times = [t for t, _, _ in rig.vel_lines(since, until)]
+    return [(b - a) * 1000.0 for a, b in zip(times, times[1:])]
+
+
+class _Rigs:
+    """Driver and naive node, each on its own pty, both subscribed to one cmd_vel topic."""
+
+    def __init__(self, workdir, namespace, naive=True, driver_params=()):
+        self.namespace = namespace
+        self.driver_rig = PtyRig()
+        self.driver = driver_process(self.driver_rig.path, namespace, driver_params,
+                                     log_path=str(workdir / ('driver%s.log'
+                                                             % namespace.replace('/', '_'))))
+        self.naive_rig = self.naive = None
+        if naive:
+            self.naive_rig = PtyRig()
+            self.naive = ChildProcess(
+                'ros2_mecbot.bench_latency',
+                ['--naive-node', '--ros-args', '-r', '__ns:=%s' % namespace,
+                 '-p', 'port:=%s' % self.naive_rig.path],
+                log_path=str(workdir / 'naive.log'))
+        self.ros = RosClient('bench_wire')
+        self.commander = _Commander(self.ros, '%s/cmd_vel' % namespace)
+        subscribers = 2 if naive else 1
+        try:
+            wait_for(lambda: self.driver_rig.stops > 0, 30.0, 'the driver handshake STOP')
+            if naive:
+                wait_for(lambda: self.naive_rig.stops > 0, 30.0, 'the naive node handshake')
+            wait_for(lambda: self.commander.pub.get_subscription_count() >= subscribers,
+                     30.0, 'cmd_vel subscribers')
+        except RuntimeError as err:
+            tail = self.driver.log_tail()
+            self.close()
+            raise RuntimeError('%s; driver log: %s' % (err, tail)) from None
+        time.sleep(0.5)
+
+    def close(self):
+        for proc in (self.driver, self.naive):
+            if proc is not None:
+                proc.stop()
+        self.ros.close()
+        for rig in (self.driver_rig, self.naive_rig):
+            if rig is not None:
+                rig.close()
+
+
+def run_latency(workdir, rates=(10.0, 50.0, 200.0), count=2000, warmup=20):
+    """Measure cmd_vel-to-wire latency at each input rate; return a report section."""
+    rigs = _Rigs(workdir, '/bench_latency')
+    rows, gap_rows, results = [], [], []
+    try:
+        for rate in rates:
+            rigs.commander.run(rate, warmup)
+            time.sleep(0.2)
+            rigs.commander.sent = {}
+            t0, t1 = rigs.commander.run(rate, count)
+            time.sleep(0.3)
+            sent = dict(rigs.commander.sent)
+            until = time.monotonic()
+            lat, matched, sizes = _latencies(rigs.driver_rig, sent, t0, until)
+            nlat, nmatched, _ = _latencies(rigs.naive_rig, sent, t0, until)
+            floor = [wire_time_s(n) * 1000.0 for n in sizes] or [wire_time_s(12) * 1000.0]
+            gaps = _gaps_ms(rigs.driver_rig, t0, t1)
+            results.append({'rate': rate, 'p99': percentile(lat, 99), 'matched': matched,
+                            'count': count, 'floor': percentile(floor, 50),
+                            'naive_p99': percentile(nlat, 99)})
+            rows.append(['%g' % rate, 'driver (send on command + 10 Hz keep-alive)',
+                         count, matched, fmt(percentile(lat, 50)), fmt(percentile(lat, 99)),
+                         fmt(max(lat) if lat else None)])
+            rows.append(['%g' % rate, 'naive: send only from a 10 Hz timer', count, nmatched,
+                         fmt(percentile(nlat, 50)), fmt(percentile(nlat, 99)),
+                         fmt(max(nlat) if nlat else None)])
+            rows.append(['%g' % rate, 'physical floor: line bytes x 10 bit / 115200 Bd',
+                         '-', '-', fmt(percentile(floor, 50)), fmt(percentile(floor, 99)),
+                         fmt(max(floor))])
+            gap_rows.append(['%g' % rate, len(gaps), fmt(percentile(gaps, 99)),
+                             fmt(percentile(gaps, 99.9)), fmt(max(gaps) if gaps else None)])
+            time.sleep(1.0)  # cmd_vel_timeout: the driver sends STOP, the rig says DONE
+    finally:
+        rigs.close()
+    lines = ['Latency from `publish()` of a /cmd_vel (distinct value each) to the read of '
+             'the last byte of the VEL line carrying that value on the pty master. '
+             'The pty moves bytes at memory speed, so a real 115200 Bd UART adds the '
+             'physical floor (shown) on top. "on wire" counts commands whose value '
+             'reached the wire at all (the rest were superseded by a newer command '
+             'before they were written). The naive node subscribes to the same '
+             '/cmd_vel in the same run; it is a minimal node in '
+             '`ros2_mecbot/bench_latency.py` using the same SerialLink, because the '
+             'driver has no timer-only switch.', '']
+    lines += table(['input Hz', 'design', 'commands', 'on wire', 'p50 ms', 'p99 ms',
+                    'max ms'], rows)
+    lines += ['', 'Gaps between consecutive VEL lines of the driver while these commands '
+              'flowed (watchdog %.0f ms, target max <= %.0f ms):'
+              % (WATCHDOG_MS, GAP_TARGET_MS), '']
+    lines += table(['input Hz', 'gaps', 'p99 ms', 'p99.9 ms', 'max ms'], gap_rows)
+    misses = []
+    for r in results:
+        if not r['p99'] <= LATENCY_TARGET_MS:
+            misses.append(
+                'cmd_vel-to-wire p99 at %g Hz input is %s ms (target <= %.1f ms; naive '
+                'design %s ms, wire floor %s ms).' % (r['rate'], fmt(r['p99']),
+                                                      LATENCY_TARGET_MS, fmt(r['naive_p99']),
+                                                      fmt(r['floor'])))
+    return {'title': 'Command latency (cmd_vel to wire)', 'lines': lines, 'misses': misses,
+            'results': results}
+
+
+def run_keepalive(workdir, seconds=60.0, rate=KEEPALIVE_INPUT_HZ):
+    """Measure VEL gaps on the wire with commands at rate, idle and with one core busy."""
+    rows, misses = [], []
+    for label, stress in (('idle machine', False), ('one core busy (busy-loop process)',
+                                                    True)):
+        busy = BusyCore() if stress else None
+        rigs = None
+        try:
+            rigs = _Rigs(workdir, '/bench_keepalive', naive=False)
+            t0, t1 = rigs.commander.run(rate, max(2, int(seconds * rate)))
+            time.sleep(0.05)
+            gaps = _gaps_ms(rigs.driver_rig, t0, t1 + 0.001)
+        finally:
+            if rigs is not None:
+                rigs.close()
+            if busy is not None:
+                busy.stop()
+        worst = max(gaps) if gaps else None
+        over_watchdog = sum(1 for g in gaps if g >= WATCHDOG_MS)
+        rows.append([label, '%g' % rate, len(gaps), fmt(percentile(gaps, 50)),
+                     fmt(percentile(gaps, 99)), fmt(percentile(gaps, 99.9)), fmt(worst),
+                     over_watchdog])
+        if worst is None or worst > GAP_TARGET_MS:
+            misses.append('VEL keep-alive max gap (%s) is %s ms (target <= %.0f ms, '
+                          'watchdog %.0f ms; %d gaps reached the watchdog).'
+                          % (label, fmt(worst), GAP_TARGET_MS, WATCHDOG_MS, over_watchdog))
+    lines = ['Gaps between consecutive VEL lines read on the pty master while /cmd_vel '
+             'flows at %g Hz, i.e. slower than the 10 Hz keep-alive of the driver, so the '
+             'timer carries the link (%.0f s per case). Target: max <= %.0f ms; the '
+             'firmware watchdog fires at %.0f ms.' % (rate, seconds, GAP_TARGET_MS,
+                                                      WATCHDOG_MS), '']
+    lines += table(['machine', 'input Hz', 'gaps', 'p50 ms', 'p99 ms', 'p99.9 ms', 'max ms',
+                    '>= watchdog'], rows)
+    return {'title': 'VEL keep-alive', 'lines': lines, 'misses': misses}
+
+
+# ---- the naive design: send only from a 10 Hz timer -----------------------------
+
+def naive_node_main(args=None):
+    """Run the naive driver: latest cmd_vel, written only by a 10 Hz timer."""
+    import rclpy
+    from geometry_msgs.msg import Twist
+    from rclpy.node import Node
+
+    from .link import SerialLink
+
+    class NaiveDriver(Node):
+        def __init__(self):
+            super().__init__('mecbot_naive_driver')
+            self.declare_parameter('port', '/dev/ttyACM0')
+            self._latest = None
+            self._link = SerialLink(self.get_parameter('port').value,
+                                    logger=self.get_logger())
+            self._link.start()
+            self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, 10)
+            self.create_timer(1.0 / NAIVE_RATE_HZ, self._on_timer)
+
+        def _on_cmd_vel(self, msg):
+            self._latest = proto.twist_to_wire(msg.linear.x, msg.linear.y, msg.angular.z)
+
+        def _on_timer(self):
+            if self._latest is not None:
+                self._link.send_latest_velocity(proto.vel(*self._latest))
+
+        def close(self):
+            self._link.close()
+
+    rclpy.init(args=args)
+    node = NaiveDriver()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    if '--naive-node' in sys.argv:
+        naive_node_main([a for a in sys.argv if a != '--naive-node'])
+    else:
+        from .bench import main
+        sys.exit(main(['latency', 'keepalive'] + sys.argv[1:]))
