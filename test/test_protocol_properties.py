@@ -117,7 +117,7 @@ def test_t_us_out_of_uint32_and_signs():
 # ---- LineDecoder -----------------------------------------------------------
 
 def _chunks(data, cuts):
-    points = sorted(set(c % (len(data) + 1) for c in cuts))
+    points = sorted({c % (len(data) + 1) for c in cuts})
     pieces, last = [], 0
     for point in points + [len(data)]:
         pieces.append(data[last:point])

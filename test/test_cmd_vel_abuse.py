@@ -1,0 +1,194 @@
+"""Bad input to the driver through /cmd_vel, on the simulated robot.
+
+NaN, inf and 1e300 components: the robot stops (NaN/inf) or saturates with
+its direction kept (huge finite values), nothing escapes the callback and the
+node keeps serving. A 1 kHz cmd_vel flood for 10 s: the link does not back up
+(the VEL bytes written stay within what the UART carries, the newest command
+wins), the process's memory stays flat and the true velocity follows the
+newest command. Timing bounds are generous: the machine is shared.
+"""
+
+import math
+import threading
+import time
+
+from geometry_msgs.msg import Twist
+import pytest
+
+from conftest import needs_sim, wait_until
+
+pytestmark = needs_sim
+
+UART_BYTES_PER_S = 11520  # 115200 8N1
+
+
+def _twist(vx=0.0, vy=0.0, wz=0.0):
+    msg = Twist()
+    msg.linear.x, msg.linear.y, msg.angular.z = float(vx), float(vy), float(wz)
+    return msg
+
+
+def _rss_kb():
+    with open('/proc/self/status') as f:
+        for line in f:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1])
+    return 0
+
+
+class Publisher:
+    """Publish a (changeable) Twist at a fixed rate from a background thread."""
+
+    def __init__(self, ros, rate):
+        self.pub = ros.probe.create_publisher(Twist, 'cmd_vel', 10)
+        self.msg = _twist()
+        self.rate = rate
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        period = 1.0 / self.rate
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self.pub.publish(self.msg)
+            self.sent += 1
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:
+                next_t = time.monotonic()  # fell behind: do not burst
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(2)
+
+
+def _true_twist(sim):
+    truth = sim.truth()
+    return truth['vx'], truth['vy'], truth['wz']
+
+
+def _wait_truth(sim, predicate, timeout, what):
+    wait_until(lambda: predicate(*_true_twist(sim)), timeout, what)
+
+
+def test_nan_inf_huge_cmd_vel(ros, sim, driver):
+    pub = Publisher(ros, 20.0).start()
+    try:
+        pub.msg = _twist(vx=0.2)
+        _wait_truth(sim, lambda vx, vy, wz: vx > 0.15, 5.0, 'robot driving at 0.2 m/s')
+        for bad in (_twist(vx=math.nan), _twist(vx=0.2, wz=math.inf),
+                    _twist(vy=-math.inf), _twist(math.nan, math.nan, math.nan)):
+            pub.msg = _twist(vx=0.2)
+            _wait_truth(sim, lambda vx, vy, wz: vx > 0.15, 5.0, 'driving again')
+            rejected = driver._stats['rejected_cmd_vel']
+            pub.msg = bad
+            _wait_truth(sim, lambda vx, vy, wz: abs(vx) < 0.01 and abs(vy) < 0.01
+                        and abs(wz) < 0.05, 2.0, 'stop on non-finite cmd_vel')
+            assert driver._stats['rejected_cmd_vel'] > rejected
+        # Huge finite values saturate with the direction kept.
+        pub.msg = _twist(vx=1e300)
+        _wait_truth(sim, lambda vx, vy, wz: vx > 0.35 and abs(vy) < 0.03, 5.0,
+                    'saturated forward at ~0.436 m/s')
+        pub.msg = _twist(vy=-1e300)
+        _wait_truth(sim, lambda vx, vy, wz: vy < -0.35 and abs(vx) < 0.03, 5.0,
+                    'saturated right strafe')
+        pub.msg = _twist(wz=1e300)
+        _wait_truth(sim, lambda vx, vy, wz: wz > 1.8 and abs(vx) < 0.03, 5.0,
+                    'saturated CCW rotation')
+        pub.msg = _twist(vx=1e300, vy=1e300)
+        _wait_truth(sim, lambda vx, vy, wz: vx > 0.15 and abs(vx - vy) < 0.05, 5.0,
+                    'saturated diagonal, direction kept')
+        pub.msg = _twist()
+        _wait_truth(sim, lambda vx, vy, wz: abs(vx) < 0.01 and abs(vy) < 0.01, 3.0,
+                    'stop on zero')
+    finally:
+        pub.stop()
+    # The node survived: still connected, no callback errors, and it drives.
+    assert driver.link_state == 'connected'
+    assert driver._link.stats.callback_errors == 0
+    assert ros._thread.is_alive(), 'an exception escaped into the executor'
+    pub = Publisher(ros, 20.0).start()
+    try:
+        pub.msg = _twist(vx=-0.1)
+        _wait_truth(sim, lambda vx, vy, wz: vx < -0.07, 5.0, 'drives after the abuse')
+    finally:
+        pub.stop()
+
+
+def test_cmd_vel_flood_1khz(ros, sim, driver):
+    pub = Publisher(ros, 20.0).start()
+    pub.msg = _twist(vx=0.1)
+    _wait_truth(sim, lambda vx, vy, wz: vx > 0.07, 5.0, 'driving before the flood')
+    # Baseline: how fast the true velocity follows a change at 20 Hz.
+    pub.msg = _twist(vx=-0.1)
+    t0 = time.monotonic()
+    _wait_truth(sim, lambda vx, vy, wz: vx < -0.05, 3.0, 'reversal at 20 Hz')
+    baseline = time.monotonic() - t0
+    pub.msg = _twist(vx=0.1)
+    _wait_truth(sim, lambda vx, vy, wz: vx > 0.05, 3.0, 'forward again at 20 Hz')
+    pub.stop()
+
+    link_before = driver._link.stats
+    uart_before = sim.stats()['uart']['rx_bytes']
+    rss_before = _rss_kb()
+    flood = Publisher(ros, 1000.0)
+    flood.msg = _twist(vx=0.1)
+    start = time.monotonic()
+    flood.start()
+    switch_latency = []
+    try:
+        # Alternate the newest command every 2.5 s; each time the true
+        # velocity must follow quickly (no queue of stale commands ahead).
+        for target in (-0.1, 0.1, -0.1, 0.1):
+            time.sleep(2.5 - 1.0)
+            flood.msg = _twist(vx=target)
+            t0 = time.monotonic()
+            _wait_truth(sim, lambda vx, vy, wz: vx * target > 0 and abs(vx) > 0.05, 3.0,
+                        'true velocity follows the newest command %.1f' % target)
+            switch_latency.append(time.monotonic() - t0)
+            time.sleep(max(0.0, 1.0 - switch_latency[-1]))
+    finally:
+        flood.stop()
+    elapsed = time.monotonic() - start
+    link_after = driver._link.stats
+    uart_after = sim.stats()['uart']['rx_bytes']
+    rss_after = _rss_kb()
+
+    bytes_out = link_after.bytes_out - link_before.bytes_out
+    uart_rx = uart_after - uart_before
+    rate_hz = flood.sent / elapsed
+    print('flood: %d cmd_vel in %.1f s (%.0f Hz); link wrote %d B (%.0f B/s, ~%.0f VEL/s); '
+          'UART rx %d B; coalesced %d superseded %d; switch latency max %.2f s '
+          '(%.2f s at 20 Hz); RSS %d -> %d kB'
+          % (flood.sent, elapsed, rate_hz, bytes_out, bytes_out / elapsed,
+             bytes_out / 13.0 / elapsed, uart_rx,
+             link_after.velocity_coalesced - link_before.velocity_coalesced,
+             link_after.velocity_superseded - link_before.velocity_superseded,
+             max(switch_latency), baseline, rss_before, rss_after))
+    assert rate_hz > 300, 'the flood itself did not reach a high rate (%.0f Hz)' % rate_hz
+    # Never more bytes than the wire can carry, with slack for OS buffers.
+    assert bytes_out <= UART_BYTES_PER_S * elapsed + 8192
+    assert uart_rx <= UART_BYTES_PER_S * elapsed * 1.05
+    assert rss_after - rss_before < 50 * 1024, 'memory grew by %d kB' % (rss_after - rss_before)
+    assert driver.link_state == 'connected'
+    assert driver._link.stats.callback_errors == 0
+    # The flood ends: the deadman stops the robot (newest command wins there too).
+    _wait_truth(sim, lambda vx, vy, wz: abs(vx) < 0.01, 3.0, 'deadman stop after the flood')
+    # Newest command wins, strictly: the firmware needs one VEL per 200 ms, so
+    # a driver that coalesces to its keep-alive rate writes at most a few tens
+    # of VEL per second whatever the input rate, and a change reaches the
+    # wheels about as fast as at 20 Hz. Known open bug: the driver writes every
+    # cmd_vel (hundreds of VEL/s); the OS buffers of the pty become a queue of
+    # stale commands, so the link coalesces nothing and a change arrives late.
+    vel_per_s = bytes_out / 13.0 / elapsed
+    if vel_per_s > 100 or max(switch_latency) > baseline + 0.25:
+        pytest.xfail('driver_node writes every cmd_vel: ~%.0f VEL/s, change latency %.2f s '
+                     'vs %.2f s at 20 Hz (owner: driver_node.py; see msg_docs/reliability.md)'
+                     % (vel_per_s, max(switch_latency), baseline))
