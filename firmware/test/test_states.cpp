@@ -343,4 +343,40 @@ TEST_F(States, WatchdogAcrossClockWrap) {
   EXPECT_EQ(without(run(100), {"ENC", "ODOM"}), Lines({"ERROR: Watchdog"}));
 }
 
+TEST_F(States, BrakeLostToI2cFailureIsRetriedOnceTheBusWorks) {
+  enter_velocity();
+  fake::send("VEL,100,0,0\n");
+  fake::state.fail_all_writes = true;
+  EXPECT_EQ(without(run(60), {"ENC", "ODOM"}), Lines({"ERROR: I2C fault"}));
+  // The chip never took the brake: it still drives the motors.
+  EXPECT_NE(fake::state.pwm[0], 0);
+  run(200);
+  EXPECT_NE(fake::state.pwm[0], 0);
+  fake::state.fail_all_writes = false;
+  fake::run_ms(20); // one control tick retries the brake
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0) << "wheel " << w;
+  EXPECT_EQ(robot_state(), STATE_ERROR); // still latched
+}
+
+TEST_F(States, BrakeLostWhenAMoveEndsIsRetried) {
+  reply("FWD,100,17190\n");
+  run(500);
+  fake::state.fail_next_writes = 4; // exactly the four brake writes of STOP
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_NE(fake::state.pwm[0], 0);
+  fake::run_ms(20);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0) << "wheel " << w;
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+}
+
+TEST_F(States, TurnWithMostNegativeTicksIsSafe) {
+  EXPECT_EQ(reply("TURN,60,-2147483648\n"),
+            Lines({"ENC_RESET", "MOVE cmd: dir=5 spd=60 ticks=-2147483648", "OK"}));
+  Lines got = only(run(1100), "Moving: remain=");
+  ASSERT_EQ(got.size(), 1u);
+  EXPECT_GT(std::stoll(got[0].substr(15)), 2147000000LL);
+  EXPECT_GT(fake::count(0), 0); // CW: FL forward
+  EXPECT_LT(fake::count(1), 0);
+}
+
 } // namespace

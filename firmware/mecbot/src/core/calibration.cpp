@@ -23,7 +23,11 @@ uint8_t calib_wheel(uint8_t position) {
   return uint8_t(position == 0 ? WHEEL_FL : (position == 3 ? WHEEL_FR : position + 1));
 }
 
-int32_t magnitude(int32_t v) { return v < 0 ? -v : v; }
+// |a - b| without signed overflow, saturating at INT32_MAX.
+int32_t distance(int32_t a, int32_t b) {
+  const int32_t d = int32_t(uint32_t(a) - uint32_t(b));
+  return d >= 0 ? d : (d < -0x7FFFFFFF ? 0x7FFFFFFF : -d);
+}
 
 uint16_t median3(uint16_t a, uint16_t b, uint16_t c) {
   if (a > b) { const uint16_t t = a; a = b; b = t; }
@@ -58,7 +62,7 @@ void drive_all(int16_t pwm) {
 void deadzone_tick(CalibrationRun &run, const int32_t counts[4]) {
   const uint8_t wheel = calib_wheel(run.index);
   if (run.stage == STAGE_SCAN) {
-    if (magnitude(counts[wheel] - run.base[wheel]) >= kDzMotionTicks || run.pwm == 255) {
+    if (distance(counts[wheel], run.base[wheel]) >= kDzMotionTicks || run.pwm == 255) {
       robot_drive(wheel, 0);
       run.result.dead_zone[wheel] = run.pwm;
       reply_text(FS("CALIB,dz,"));
@@ -109,7 +113,9 @@ bool session_tick(CalibrationRun &run, const int32_t counts[4], Calibration &liv
     uint16_t *values = run.session[run.index];
     for (uint8_t w = 0; w < 4; ++w) {
       // Mean ticks per period, rounded; reverse reported as a magnitude.
-      values[w] = uint16_t((magnitude(counts[w] - run.base[w]) + kMeasureTicks / 2) / kMeasureTicks);
+      const uint32_t rate =
+          (uint32_t(distance(counts[w], run.base[w])) + kMeasureTicks / 2) / kMeasureTicks;
+      values[w] = uint16_t(rate > 0xFFFF ? 0xFFFF : rate);
     }
     reply_text(forward ? FS("CALIB,fwd,") : FS("CALIB,rev,"));
     reply_uint(run.index + 1u);
@@ -130,6 +136,7 @@ bool session_tick(CalibrationRun &run, const int32_t counts[4], Calibration &liv
     for (uint8_t w = 0; w < 4; ++w) {
       const uint32_t median = median3(run.session[0][w], run.session[1][w], run.session[2][w]);
       uint32_t scaled = (median * 255u + CALIB_SESSION_PWM / 2) / CALIB_SESSION_PWM;
+      if (scaled > 0xFFFF) scaled = 0xFFFF;
       max_rate[w] = uint16_t(scaled == 0 ? 1 : scaled); // never 0: it divides the feed-forward
     }
     print_values_line(forward ? FS("CALIB,fwd,done") : FS("CALIB,rev,done"), max_rate);

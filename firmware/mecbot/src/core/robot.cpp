@@ -42,6 +42,7 @@ struct Robot {
   uint8_t state;
   uint8_t i2c_failures;      // consecutive failed motor writes
   uint8_t fresh_pid;         // bit per wheel: PID starts from its feed-forward
+  uint8_t unbraked;          // bit per wheel: its last brake write failed
   int16_t pwm[4];            // last PWM written per wheel
   int16_t last_rate[4];      // encoder delta of the last control period
   int32_t prev_counts[4];    // counts at the last control tick
@@ -53,12 +54,19 @@ Robot robot;
 MoveProfile profile;
 Pid pid[4];
 
-int32_t magnitude(int32_t v) { return v < 0 ? -v : v; }
+// |v|, saturating: INT32_MIN (a legal TURN tick count) has no positive twin.
+const int32_t kInt32Max = 0x7FFFFFFF;
+int32_t magnitude(int32_t v) { return v >= 0 ? v : (v < -kInt32Max ? kInt32Max : -v); }
+// a - b without signed overflow (wraps like the hardware counters would).
+int32_t difference(int32_t a, int32_t b) { return int32_t(uint32_t(a) - uint32_t(b)); }
 bool due(uint32_t now, uint32_t deadline) { return int32_t(now - deadline) >= 0; }
 
 void write_motor(uint8_t wheel, int16_t pwm, bool count_failure) {
   robot.pwm[wheel] = pwm;
   const bool ok = port_set_motor(wheel, pwm);
+  const uint8_t bit = uint8_t(1u << wheel);
+  if (ok) robot.unbraked &= uint8_t(~bit);
+  else if (pwm == 0) robot.unbraked |= bit;
   // Once the limit is reached the count sticks (a later success does not
   // hide the fault) until the fault is handled or STOP clears it.
   if (!count_failure || robot.i2c_failures >= I2C_FAULT_LIMIT) return;
@@ -167,12 +175,13 @@ void start_move(const Command &command, uint32_t now) {
 
 void move_tick(const int32_t counts[4], uint32_t now) {
   MoveData &move = robot.mode.move;
-  int32_t sum = 0;
+  uint32_t sum = 0;
   uint8_t driven = 0;
   for (uint8_t w = 0; w < 4; ++w) {
     if (wheel_sign(w) == 0) continue;
     const int32_t size = magnitude(counts[w]);
-    sum += size;
+    // Capped so four of them cannot overflow the sum (2^30 ticks = 62 km).
+    sum += uint32_t(size > 0x3FFFFFFF ? 0x3FFFFFFF : size);
     ++driven;
     if (size > move.best[w]) {
       move.best[w] = size;
@@ -188,7 +197,7 @@ void move_tick(const int32_t counts[4], uint32_t now) {
       return;
     }
   }
-  move.progress = sum / driven;
+  move.progress = int32_t(sum / driven);
   if (profile.done(move.progress)) {
     brake_all();
     reply_line(FS("DONE"));
@@ -341,7 +350,7 @@ void robot_control_tick(uint32_t now) {
   int32_t counts[4];
   port_read_encoders(counts);
   for (uint8_t w = 0; w < 4; ++w) {
-    const int32_t delta = counts[w] - robot.prev_counts[w];
+    const int32_t delta = difference(counts[w], robot.prev_counts[w]);
     robot.last_rate[w] = int16_t(delta > 32767 ? 32767 : (delta < -32767 ? -32767 : delta));
     robot.prev_counts[w] = counts[w];
   }
@@ -365,6 +374,15 @@ void robot_control_tick(uint32_t now) {
   default:
     break;
   }
+  // Where no motor should turn, a brake lost to a failed transfer is retried
+  // every tick until the chip has taken it (not counted as a new fault).
+  const bool motors_off = robot.state == STATE_IDLE || robot.state == STATE_ERROR ||
+                          (robot.state == STATE_TESTING && !robot.mode.test.motor_test);
+  if (motors_off && robot.unbraked != 0) {
+    for (uint8_t w = 0; w < 4; ++w) {
+      if (robot.unbraked & (1u << w)) write_motor(w, 0, false);
+    }
+  }
   check_i2c(now);
 }
 
@@ -376,7 +394,7 @@ void robot_telemetry_tick(uint32_t now) {
     VelocityData &vel = robot.mode.velocity;
     int32_t deltas[4];
     for (uint8_t w = 0; w < 4; ++w) {
-      deltas[w] = counts[w] - vel.odom_base[w];
+      deltas[w] = difference(counts[w], vel.odom_base[w]);
       vel.odom_base[w] = counts[w];
     }
     int32_t twist[3];
