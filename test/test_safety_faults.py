@@ -10,8 +10,8 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import pytest
-
 from test_driver_sim import diag_values, max_step, wait_driving, wait_stopped
+
 from conftest import is_braked, is_driving, needs_sim, Teleop, wait_until
 
 pytestmark = needs_sim
