@@ -18,7 +18,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -166,7 +166,9 @@ class MecbotDriver(Node):
         self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, 10)
 
         self._service_group = ReentrantCallbackGroup()
-        self._calib_group = MutuallyExclusiveCallbackGroup()
+        # Reentrant: a second call must reach _on_calibrate (and be refused at once) while
+        # the first one blocks its own executor thread waiting for the firmware.
+        self._calib_group = ReentrantCallbackGroup()
         self.create_service(Trigger, 'stop', self._on_stop, callback_group=self._service_group)
         self.create_service(Trigger, 'reset_odometry', self._on_reset_odometry,
                             callback_group=self._service_group)

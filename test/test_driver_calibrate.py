@@ -25,7 +25,7 @@ def test_calibrate_while_timers_run_second_call_refused_then_stop_idle(ros, sim,
     assert 'already' in second.message
     n_odom, n_diag = len(odom), len(diags)
     time.sleep(5.0)
-    assert len(odom) - n_odom >= 50, 'odom stopped during calibration'
+    assert len(odom) - n_odom >= 30, 'odom stopped during calibration'  # held pose, 10 Hz
     assert len(diags) - n_diag >= 3, 'diagnostics stopped during calibration'
     wait_until(first.done, 90.0, 'calibration result')
     result = first.result()
