@@ -102,6 +102,10 @@ void port_zero_encoders() {
 
 bool port_set_motor(uint8_t wheel, int16_t pwm) {
   ++state.motor_writes;
+  if (state.motor_write_us > 0) {
+    fake::step_plant(state.motor_write_us);
+    state.now_us += state.motor_write_us;
+  }
   if (state.fail_all_writes) return false;
   if (state.fail_next_writes > 0) {
     --state.fail_next_writes;

@@ -31,6 +31,8 @@ struct State {
   int motor_writes = 0;
   int fail_next_writes = 0;         // the next N port_set_motor calls fail
   bool fail_all_writes = false;
+  uint32_t motor_write_us = 0;      // time one port_set_motor takes (a real I2C
+                                    // transfer: ~300 us at 400 kHz); plant moves on
   int heartbeats = 0;
   Motor motor[4];
   double position[4] = {0, 0, 0, 0}; // ticks, absolute

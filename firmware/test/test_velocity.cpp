@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdlib>
 
+#include "config.h"
 #include "test_helpers.h"
 
 namespace {
@@ -195,3 +196,55 @@ TEST_F(Velocity, RegularVelKeepsItRunning) {
 }
 
 } // namespace
+
+// Each motor write costs time on the real bus (I2C at 400 kHz), so the counts
+// a telemetry tick reads are not taken at the instant the tick was due. ODOM and
+// ENC must pair the counts with the time they were read, or a steady speed
+// reports alternating values.
+TEST_F(Velocity, OdomIsSteadyWhenMotorWritesTakeTime) {
+  fake::state.motor_write_us = 600;
+  Lines odom = drive("VEL,300,0,0\n", 2000);
+  ASSERT_GE(odom.size(), 30u);
+  int lo = 100000, hi = -100000;
+  for (size_t i = odom.size() - 15; i < odom.size(); ++i) {
+    const int vx = odom_fields(odom[i])[0];
+    lo = vx < lo ? vx : lo;
+    hi = vx > hi ? vx : hi;
+  }
+  EXPECT_LE(hi - lo, 6) << "ODOM vx spread " << lo << ".." << hi << " at a steady 300 mm/s";
+}
+
+// A blocked wheel under VEL must not be driven at full PWM for ever: after 5 s
+// without progress on a wheel that is asked to turn, STALL and ERROR: Stalled.
+TEST_F(Velocity, BlockedWheelStallsAfterFiveSeconds) {
+  fake::state.motor[WHEEL_FR].locked = true;
+  EXPECT_EQ(reply("VEL,200,0,0\n"), Lines({"OK"}));
+  Lines seen;
+  for (int i = 0; i < 48; ++i) { // 4.8 s: not yet
+    Lines got = without(run(100), {"ENC", "ODOM"});
+    seen.insert(seen.end(), got.begin(), got.end());
+    fake::send("VEL,200,0,0\n");
+  }
+  EXPECT_TRUE(seen.empty()) << seen.front();
+  for (int i = 0; i < 5; ++i) {
+    Lines got = without(run(100), {"ENC", "ODOM"});
+    seen.insert(seen.end(), got.begin(), got.end());
+    fake::send("VEL,200,0,0\n");
+  }
+  ASSERT_GE(seen.size(), 2u);
+  EXPECT_EQ(seen[0], "STALL,FR,pos=0");
+  EXPECT_EQ(seen[1], "ERROR: Stalled");
+  for (size_t i = 2; i < seen.size(); ++i) EXPECT_EQ(seen[i], "BUSY"); // latched
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+}
+
+// VEL,0,0,0 holds the wheels still: that is not a stall.
+TEST_F(Velocity, HoldingZeroIsNotAStall) {
+  EXPECT_EQ(reply("VEL,0,0,0\n"), Lines({"OK"}));
+  for (int i = 0; i < 70; ++i) {
+    EXPECT_TRUE(without(run(100), {"ENC", "ODOM"}).empty());
+    fake::send("VEL,0,0,0\n");
+  }
+  EXPECT_EQ(robot_state(), STATE_VELOCITY);
+}

@@ -24,7 +24,8 @@ struct VelocityData {
   int16_t target[3];         // vx, vy, wz as commanded (already clamped)
   uint32_t last_command_us;  // watchdog: last valid VEL
   int32_t odom_base[4];
-  uint32_t odom_us;
+  uint32_t odom_us;          // when odom_base was read
+  uint8_t still_ticks[4];    // control periods a wheel asked to turn did not
 };
 struct TestData {
   bool motor_test;           // TMOTOR (else TENC)
@@ -173,6 +174,16 @@ void start_move(const Command &command, uint32_t now) {
   reply_line(FS("OK"));
 }
 
+void stall(uint8_t wheel, int32_t position, uint32_t now) {
+  brake_all();
+  reply_text(FS("STALL,"));
+  reply_wheel(wheel);
+  reply_text(FS(",pos="));
+  reply_int(position);
+  reply_end();
+  fail(FS("ERROR: Stalled"), now);
+}
+
 void move_tick(const int32_t counts[4], uint32_t now) {
   MoveData &move = robot.mode.move;
   uint32_t sum = 0;
@@ -187,13 +198,7 @@ void move_tick(const int32_t counts[4], uint32_t now) {
       move.best[w] = size;
       move.still_ticks[w] = 0;
     } else if (++move.still_ticks[w] >= kStallTicks) {
-      brake_all();
-      reply_text(FS("STALL,"));
-      reply_wheel(w);
-      reply_text(FS(",pos="));
-      reply_int(counts[w]);
-      reply_end();
-      fail(FS("ERROR: Stalled"), now);
+      stall(w, counts[w], now);
       return;
     }
   }
@@ -216,7 +221,11 @@ void move_tick(const int32_t counts[4], uint32_t now) {
   }
 }
 
-void velocity_tick(uint32_t now) {
+// Slowest wheel rate (ticks/period) that must show progress: below it a
+// wheel may legitimately creep for seconds inside its dead zone.
+const float kStallMinRate = 1.0f;
+
+void velocity_tick(const int32_t counts[4], uint32_t now) {
   VelocityData &vel = robot.mode.velocity;
   if (due(now, vel.last_command_us + VEL_WATCHDOG_US)) {
     fail(FS("ERROR: Watchdog"), now);
@@ -225,6 +234,18 @@ void velocity_tick(uint32_t now) {
   float rates[4];
   kin::inverse(vel.target[0], vel.target[1], vel.target[2], rates);
   kin::saturate(rates, robot.calibration.max_fwd, robot.calibration.max_rev);
+  for (uint8_t w = 0; w < 4; ++w) {
+    // Stall protection beyond the reference (which watches position moves only):
+    // a blocked wheel would otherwise be driven at full PWM for as long as VEL flows.
+    const float rate = rates[w];
+    const bool asked = rate >= kStallMinRate || rate <= -kStallMinRate;
+    const bool moving = rate > 0 ? robot.last_rate[w] > 0 : robot.last_rate[w] < 0;
+    if (!asked || moving) vel.still_ticks[w] = 0;
+    else if (++vel.still_ticks[w] >= kStallTicks) {
+      stall(w, counts[w], now);
+      return;
+    }
+  }
   for (uint8_t w = 0; w < 4; ++w) drive_pid(w, rates[w]);
 }
 
@@ -238,7 +259,8 @@ void handle_velocity(const Command &command, uint32_t now) {
     // count. No encoder reset.
     start_pids(robot.state != STATE_MOVING);
     port_read_encoders(vel.odom_base);
-    vel.odom_us = now;
+    vel.odom_us = port_micros();
+    for (uint8_t w = 0; w < 4; ++w) vel.still_ticks[w] = 0;
     enter(STATE_VELOCITY, now);
     reply_line(FS("OK"));
   }
@@ -359,7 +381,7 @@ void robot_control_tick(uint32_t now) {
     move_tick(counts, now);
     break;
   case STATE_VELOCITY:
-    velocity_tick(now);
+    velocity_tick(counts, now);
     break;
   case STATE_CALIBRATING:
     if (calib_tick(robot.mode.calibration, counts, robot.calibration)) {
@@ -389,6 +411,10 @@ void robot_control_tick(uint32_t now) {
 void robot_telemetry_tick(uint32_t now) {
   int32_t counts[4];
   port_read_encoders(counts);
+  // The control tick before this one may have spent milliseconds on the I2C
+  // bus: stamp the counts with the time they were read, not the time the tick
+  // was due, or a steady speed reports alternating ODOM values.
+  const uint32_t sampled = port_micros();
   const uint8_t state = robot.state;
   if (state == STATE_VELOCITY) {
     VelocityData &vel = robot.mode.velocity;
@@ -398,8 +424,8 @@ void robot_telemetry_tick(uint32_t now) {
       vel.odom_base[w] = counts[w];
     }
     int32_t twist[3];
-    kin::forward(deltas, now - vel.odom_us, twist);
-    vel.odom_us = now;
+    kin::forward(deltas, sampled - vel.odom_us, twist);
+    vel.odom_us = sampled;
     reply_text(FS("ODOM,"));
     reply_int(twist[0]);
     reply_char(',');
@@ -416,13 +442,13 @@ void robot_telemetry_tick(uint32_t now) {
     reply_wheel_values(counts, false);
     reply_end();
   } else if (state != STATE_IDLE && state != STATE_ERROR) {
-    reply_enc(counts, now);
+    reply_enc(counts, sampled);
   }
   if (!due(now, robot.slow_due_us)) return;
   robot.slow_due_us += IDLE_ENC_PERIOD_US;
   if (due(now, robot.slow_due_us)) robot.slow_due_us = now + IDLE_ENC_PERIOD_US; // fell behind
   if (state == STATE_IDLE || state == STATE_ERROR) {
-    reply_enc(counts, now);
+    reply_enc(counts, sampled);
   } else if (state == STATE_MOVING) {
     reply_text(FS("Moving: remain="));
     reply_int(profile.remaining(robot.mode.move.progress));
