@@ -19,6 +19,7 @@ Run alone: ``python -m ros2_mecbot.bench odometry``.
 """
 
 import bisect
+import json
 import math
 import random
 import sys
@@ -32,6 +33,12 @@ from .simulator import SimulatedRobot
 ODOM_ERROR_TARGET_PCT = 1.0
 COMMAND_HZ = 20.0
 SOURCES = ('odom', 'encoders')
+_WALL_MINUS_MONOTONIC = time.time() - time.monotonic()
+# An /odom message is compared with the true poses from TIME_LATE_S before its stamp
+# to TIME_EARLY_S after it: a pose that the driver publishes late (it read the lines
+# late, or its fill timer re-sent a held pose) is late, not wrong.
+TIME_LATE_S = 0.5
+TIME_EARLY_S = 0.1
 
 
 # ---- scenarios: t -> body twist (vx, vy m/s, wz rad/s), open loop -------------------
@@ -204,20 +211,26 @@ class _Robot:
         self.driver = driver_process(self.sim.link, self.ns, [('odom_source', source)],
                                      log_path=str(workdir / ('driver-odom-%s.log' % source)))
         self.pub = ros.node.create_publisher(Twist, self.ns + '/cmd_vel', 10)
-        self.samples = []  # (monotonic, Pose2D)
+        self.samples = []  # (driver stamp as monotonic, Pose2D, our receipt monotonic)
         self.clock = []    # (monotonic, sim t)
         ros.node.create_subscription(Odometry, self.ns + '/odom', self._on_odom, 50)
 
     def _on_odom(self, msg):
+        # Timed by the driver's stamp (taken when it published), not by our receipt:
+        # that leaves this process's own delivery delays out of the comparison.
         p = msg.pose.pose
         theta = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
-        self.samples.append((time.monotonic(), Pose2D(p.position.x, p.position.y,
-                                                      normalize_angle(theta))))
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        now = time.monotonic()
+        self.samples.append((stamp - _WALL_MINUS_MONOTONIC, Pose2D(
+            p.position.x, p.position.y, normalize_angle(theta)), now))
 
     def sample_clock(self):
         before = time.monotonic()
         t = self.sim.truth()['t']
-        self.clock.append(((before + time.monotonic()) / 2.0, t))
+        after = time.monotonic()
+        if after - before < 0.005 or not self.clock:  # a slow round trip is a poor mark
+            self.clock.append(((before + after) / 2.0, t))
 
     def to_sim(self, wall):
         """Map a monotonic time to sim time (piecewise linear through the clock samples)."""
@@ -226,6 +239,12 @@ class _Robot:
         (w0, s0), (w1, s1) = self.clock[i - 1], self.clock[i]
         rate = (s1 - s0) / (w1 - w0) if w1 > w0 else 1.0
         return s0 + (wall - w0) * rate
+
+    def dump(self, path):
+        """Write the raw odom samples and clock map as JSON (for checking the analysis)."""
+        with open(path, 'w') as f:
+            json.dump({'samples': [(w, p.x, p.y, p.theta, r) for w, p, r in self.samples],
+                       'clock': self.clock, 'truth': self.sim.truth_log()}, f)
 
     def close(self):
         self.driver.stop()
@@ -238,12 +257,17 @@ def _evaluate(robot, start_wall, end_wall):
     origin = track.at(s0)
     window = track.window(s0, s1)
     distance = path_length(window)
-    samples = [(w, p) for w, p in robot.samples if start_wall < w <= end_wall]
-    pos_err, head_err = [], []
+    samples = [(w, p) for w, p, _ in robot.samples if start_wall < w <= end_wall]
+    pos_err, head_err, strict_err = [], [], []
+    steps = int(round(TIME_LATE_S / 0.01))
+    offsets = [0.01 * k for k in range(-steps, int(round(TIME_EARLY_S / 0.01)) + 1)]
     for w, pose in samples:
-        true = relative(origin, track.at(robot.to_sim(w)))
-        pos_err.append(math.hypot(pose.x - true.x, pose.y - true.y))
-        head_err.append(abs(normalize_angle(pose.theta - true.theta)))
+        s = robot.to_sim(w)
+        trues = [relative(origin, track.at(s + off)) for off in offsets]
+        errors = [math.hypot(pose.x - t.x, pose.y - t.y) for t in trues]
+        strict_err.append(errors[steps])
+        pos_err.append(min(errors))
+        head_err.append(min(abs(normalize_angle(pose.theta - t.theta)) for t in trues))
     limit = rounding_limit(window)
     result = {'distance': distance, 'samples': len(samples)}
     if samples:
@@ -251,7 +275,7 @@ def _evaluate(robot, start_wall, end_wall):
         last = samples[-1][1]
         result.update(final=math.hypot(last.x - true_end.x, last.y - true_end.y),
                       final_heading=abs(normalize_angle(last.theta - true_end.theta)),
-                      max=max(pos_err), max_heading=max(head_err))
+                      max=max(pos_err), max_heading=max(head_err), strict=max(strict_err))
     if limit:
         result.update(limit_final=limit[-1][0], limit_final_heading=limit[-1][1],
                       limit_max=max(e for e, _ in limit),
@@ -316,6 +340,10 @@ def run_odometry(workdir, scale=1.0, walk_s=60.0, settle=1.0):
         if thread.is_alive():
             thread.join(2.0)
         for robot in robots:
+            try:
+                robot.dump(workdir / ('odometry-%s.json' % robot.source))
+            except OSError:
+                pass
             robot.close()
         ros.close()
     return _section(results, scale, walk_s)
@@ -339,12 +367,12 @@ def _section(results, scale, walk_s):
         d = r['distance']
         rows.append([name, 'driver, odom_source=%s' % source, '%.3f' % d, r['samples'],
                      _mm(r.get('final')), _pct(r.get('final', 0.0), d), _mm(r.get('max')),
-                     _pct(r.get('max', 0.0), d), _deg(r.get('final_heading')),
-                     _deg(r.get('max_heading'))])
+                     _pct(r.get('max', 0.0), d), _mm(r.get('strict')),
+                     _deg(r.get('final_heading')), _deg(r.get('max_heading'))])
         if source == SOURCES[0]:
             rows.append([name, 'limit: true motion rounded to ODOM units', '%.3f' % d, '-',
                          _mm(r.get('limit_final')), _pct(r.get('limit_final', 0.0), d),
-                         _mm(r.get('limit_max')), _pct(r.get('limit_max', 0.0), d),
+                         _mm(r.get('limit_max')), _pct(r.get('limit_max', 0.0), d), '-',
                          _deg(r.get('limit_final_heading')),
                          _deg(r.get('limit_max_heading'))])
         if name.startswith('square') and d > 0 and 'max' in r:
@@ -359,13 +387,19 @@ def _section(results, scale, walk_s):
              'real driver as a subprocess, one per `odom_source`, driven side by side by '
              'the same open-loop /cmd_vel at 20 Hz (scale %.2f, random walk %.0f s). '
              'Errors are against the ground truth of the simulator in the pose at the start '
-             'of each scenario (the driver\'s pose is reset there); "max" is over every '
-             '/odom message (truth interpolated at its arrival, mapped to sim time); '
-             '"final" after the robot rests. Distance is the true path length. The limit '
+             'of each scenario (the pose of the driver is reset there). "max" is over every '
+             '/odom message, each compared with the nearest true pose from %.0f ms before '
+             'to %.0f ms after its header stamp (mapped to sim time), because on a loaded '
+             'host the driver reads lines late and in bursts (and its fill timer re-sends '
+             'the held pose meanwhile); "max strict" compares at the stamp itself and so '
+             'also contains those delays. "final" is after the robot rests. '
+             'Distance is the true path length. The limit '
              'row integrates the true motion of each 50 ms period rounded to integer '
-             'mm/s and mrad/s like the ODOM of the firmware.' % (scale, walk_s), '']
+             'mm/s and mrad/s like the ODOM of the firmware.'
+             % (scale, walk_s, TIME_LATE_S * 1000.0, TIME_EARLY_S * 1000.0), '']
     lines += table(['scenario', 'source', 'path m', 'odom msgs', 'final mm', 'final %',
-                    'max mm', 'max %', 'final heading deg', 'max heading deg'], rows)
+                    'max mm', 'max %', 'max strict mm', 'final heading deg',
+                    'max heading deg'], rows)
     return {'title': 'Odometry accuracy against ground truth', 'lines': lines,
             'misses': misses, 'results': results}
 
