@@ -36,10 +36,10 @@ EXPLANATIONS = {
         'DDS hop (publisher process -> driver process), the rclpy executor waking '
         'its callback thread and the Python work of converting and writing; a p99 '
         'above target comes from scheduling delays of those Python threads on a '
-        'loaded 2-core machine (other agents, simulators), not from the wire. It '
-        'would close with a less loaded machine or a real-time priority for the '
-        'driver, or by moving the cmd_vel-to-serial path into a C++ node (or a '
-        'SingleThreadedExecutor with a dedicated callback group) to cut the wake-up chain.'),
+        'loaded 2-core machine (compare p50 with p99 and the load average), not from '
+        'the wire (the floor is about 1 ms). Candidates to close it: a quieter '
+        'machine or real-time priority (SCHED_FIFO) for the driver, or moving the '
+        'cmd_vel-to-serial path into a C++ node to shorten the wake-up chain.'),
     'keepalive': (
         'Keep-alive VEL comes from an rclpy timer in a MultiThreadedExecutor; a gap '
         'beyond the timer period is the executor thread being scheduled late '
@@ -48,13 +48,15 @@ EXPLANATIONS = {
         'executor), a higher keep-alive rate (vel_rate 20 Hz leaves more slack to '
         'the 200 ms watchdog), or real-time scheduling of the driver.'),
     'cost': (
-        'rclpy costs tens of microseconds of Python per message published or '
-        'received (message construction, serialisation, executor bookkeeping); at '
-        'full telemetry the driver handles about 40 lines/s in and publishes odom, '
-        'joint_states and tf for each, plus timers. Closing it: publish odom only '
-        'from ODOM (not also from the fill timer), drop /tf when not needed, use '
-        'a SingleThreadedExecutor (the multi-threaded one polls more), or move the '
-        'node to C++ (rclcpp) where the same work is a few microseconds per line.'),
+        'Every line read costs Python work in the reader thread (decode, parse, '
+        'integrate) and, for each ODOM/ENC line, an rclpy publish of odom or '
+        'joint_states (message construction, serialisation, DDS), plus the executor '
+        'waking for the 20 Hz fill timer, the 10 Hz VEL timer, the cmd_vel callback '
+        'and diagnostics. Candidates to close it (not measured here): publish odom '
+        'only from ODOM (the fill timer also publishes when a line is late, compare '
+        'the /odom rate with the 20 Hz ODOM rate above), drop /tf when not needed, '
+        'try a SingleThreadedExecutor, or move the node to C++ (rclcpp), where the '
+        'per-message overhead is much smaller.'),
     'odometry': (
         "The ODOM source integrates the firmware's 50 ms mean velocity, so its error "
         'beyond the rounding limit comes from wheel-tick quantisation in each 50 ms '

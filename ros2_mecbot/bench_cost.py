@@ -114,9 +114,11 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
     text += table(['quantity', 'value'], rows)
     misses = []
     if not share <= CPU_TARGET_PCT:
-        misses.append('Driver CPU is %.2f %% of a core at full telemetry (target <= %.1f %%), '
-                      '%s us per processed line.' % (share, CPU_TARGET_PCT,
-                                                     fmt(per_line_us, 0)))
+        misses.append('Driver CPU is %.2f %% of a core at full telemetry (target <= %.1f %%): '
+                      '%s us per processed line at %s lines/s, with %s /odom messages/s '
+                      'published.' % (share, CPU_TARGET_PCT, fmt(per_line_us, 0),
+                                      fmt(lines / wall if lines else None, 1),
+                                      fmt(odom_n / wall, 1)))
     return {'title': 'Driver cost at full telemetry', 'lines': text, 'misses': misses,
             'share': share, 'per_line_us': per_line_us}
 

@@ -145,7 +145,9 @@ def run_latency(workdir, rates=(10.0, 50.0, 200.0), count=2000, warmup=20):
             nlat, nmatched, _ = _latencies(rigs.naive_rig, sent, t0, until)
             floor = [wire_time_s(n) * 1000.0 for n in sizes] or [wire_time_s(12) * 1000.0]
             gaps = _gaps_ms(rigs.driver_rig, t0, t1)
+            over = sum(1 for v in lat if v > LATENCY_TARGET_MS)
             results.append({'rate': rate, 'p99': percentile(lat, 99), 'matched': matched,
+                            'over': over, 'p50': percentile(lat, 50),
                             'count': count, 'floor': percentile(floor, 50),
                             'naive_p99': percentile(nlat, 99)})
             rows.append(['%g' % rate, 'driver (send on command + 10 Hz keep-alive)',
@@ -170,7 +172,10 @@ def run_latency(workdir, rates=(10.0, 50.0, 200.0), count=2000, warmup=20):
              'before they were written). The naive node subscribes to the same '
              '/cmd_vel in the same run; it is a minimal node in '
              '`ros2_mecbot/bench_latency.py` using the same SerialLink, because the '
-             'driver has no timer-only switch.', '']
+             'driver has no timer-only switch. At 10 Hz input the naive latency is '
+             'the fixed phase between the publisher and the timer (anywhere in 0-100 ms, '
+             'set by when each started), so its spread there is small but its level is '
+             'chance.', '']
     lines += table(['input Hz', 'design', 'commands', 'on wire', 'p50 ms', 'p99 ms',
                     'max ms'], rows)
     lines += ['', 'Gaps between consecutive VEL lines of the driver while these commands '
@@ -181,10 +186,11 @@ def run_latency(workdir, rates=(10.0, 50.0, 200.0), count=2000, warmup=20):
     for r in results:
         if not r['p99'] <= LATENCY_TARGET_MS:
             misses.append(
-                'cmd_vel-to-wire p99 at %g Hz input is %s ms (target <= %.1f ms; naive '
-                'design %s ms, wire floor %s ms).' % (r['rate'], fmt(r['p99']),
-                                                      LATENCY_TARGET_MS, fmt(r['naive_p99']),
-                                                      fmt(r['floor'])))
+                'cmd_vel-to-wire p99 at %g Hz input is %s ms (target <= %.1f ms; p50 %s ms; '
+                '%d of %d matched commands over %.0f ms; naive design p99 %s ms, wire floor '
+                '%s ms).' % (r['rate'], fmt(r['p99']), LATENCY_TARGET_MS, fmt(r['p50']),
+                             r['over'], r['matched'], LATENCY_TARGET_MS, fmt(r['naive_p99']),
+                             fmt(r['floor'])))
     return {'title': 'Command latency (cmd_vel to wire)', 'lines': lines, 'misses': misses,
             'results': results}
 
