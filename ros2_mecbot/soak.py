@@ -459,8 +459,8 @@ def markdown(result, command):
         ('cmd_vel -> motor latency, max / mean (%d probes, %d skipped)'
          % (r['latency_probes'], r['latency_skipped']),
          '%s s / %s s' % (_fmt(r['latency_max_s']), _fmt(r['latency_mean_s']))),
-        ('driver RSS start -> end', '%s -> %s MB' % (_fmt(r['rss_start_mb'], '%.1f'),
-                                                    _fmt(r['rss_end_mb'], '%.1f'))),
+        ('driver RSS start -> end',
+         '%s -> %s MB' % (_fmt(r['rss_start_mb'], '%.1f'), _fmt(r['rss_end_mb'], '%.1f'))),
         ('driver CPU (one core) first / last %d s' % CPU_WINDOW_S,
          '%s / %s' % (_fmt(r['cpu_start'] and 100 * r['cpu_start'], '%.1f %%'),
                       _fmt(r['cpu_end'] and 100 * r['cpu_end'], '%.1f %%'))),
