@@ -24,13 +24,18 @@ setup: toolchain venv
 toolchain:
 	@scripts/setup-toolchain.sh
 
-venv: $(VENV)/.installed
+venv: $(VENV)/.installed $(VENV)/.tf2_msgs
 
 $(VENV)/.installed: requirements.txt setup.py
 	@test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade "pip" "setuptools<80" wheel
 	$(VPY) -m pip install -q -r requirements.txt
 	$(VPY) -m pip install -q --no-deps -e .
+	@touch $@
+
+# tf2_msgs has no PyPI wheel: generate TFMessage with the rosidl generators in the venv.
+$(VENV)/.tf2_msgs: $(VENV)/.installed scripts/gen_tf2_msgs.py
+	AMENT_PREFIX_PATH=$(VENV) $(VPY) scripts/gen_tf2_msgs.py --venv $(VENV)
 	@touch $@
 
 firmware: toolchain

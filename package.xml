@@ -13,6 +13,8 @@
   <license>MIT</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -20,6 +22,11 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>python3-serial</exec_depend>
+  <!-- tools: mecbot-plot, the soak and benchmark runners -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-psutil</exec_depend>
+  <!-- mecbot-record and mecbot-plot also need the `rosbags` library from PyPI
+       (no rosdep key); on a real install `ros2 bag record` replaces mecbot-record. -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 
