@@ -142,7 +142,6 @@ class MecbotDriver(Node):
         self._stats = {'watchdog_trips': 0, 'firmware_resets': 0, 'firmware_errors': 0,
                        'rejected_cmd_vel': 0, 'busy': 0, 'odom_msgs': 0}
         self._odom_times = []
-        self._last_odom_pub = 0.0
         self._link_state = 'starting'
 
         self._odom_source = p('odom_source')
@@ -451,7 +450,6 @@ class MecbotDriver(Node):
         with self._lock:
             pose, twist = self._current_pose_and_twist()
             self._stats['odom_msgs'] += 1
-            self._last_odom_pub = time.monotonic()
         stamp = self.get_clock().now().to_msg()
         msg = Odometry()
         msg.header.stamp = stamp
@@ -478,9 +476,17 @@ class MecbotDriver(Node):
             self._tf_pub.publish(TFMessage(transforms=[tf]))
 
     def _on_odom_fill_timer(self):
-        # Keep odom/tf flowing while the firmware sends no fresh samples (idle: ENC at 1 Hz,
-        # no ODOM), so consumers such as Nav2 always have a recent transform.
-        if time.monotonic() - self._last_odom_pub >= 1.5 * ODOM_FILL_PERIOD_S:
+        # Keep odom/tf flowing at 20 Hz while the firmware streams no samples for the
+        # chosen source (no ODOM outside VEL mode; ENC only at 1 Hz when idle), so
+        # consumers such as Nav2 always have a recent transform. While it does stream,
+        # a late sample is not papered over: a gap stays visible; so does a lost link.
+        with self._lock:
+            state, link = self._fw_state, self._link_state
+        if self._odom_source == 'odom':
+            streaming = state == FW_VELOCITY
+        else:
+            streaming = state in (FW_VELOCITY, FW_MOVING, FW_CALIBRATING, FW_TESTING)
+        if not streaming and link == 'connected':
             self._publish_odom()
 
     def _publish_joint_states(self, positions, velocities):
