@@ -42,6 +42,9 @@ DEFAULT_COVARIANCE = [1e-3, 1e-3, UNUSED_AXIS_COVARIANCE, UNUSED_AXIS_COVARIANCE
                       UNUSED_AXIS_COVARIANCE, 1e-2]
 ODOM_FILL_PERIOD_S = 0.05   # publish the held pose at 20 Hz when no fresh sample came
 DEADMAN_CHECK_PERIOD_S = 0.02  # deadman resolution, independent of the VEL re-send rate
+# VELs closer together than the firmware's 20 ms control period change nothing on the
+# robot; a faster cmd_vel stream is coalesced to this pace so the link never backs up.
+MIN_VEL_INTERVAL_S = 0.02
 STOP_REPLY_TIMEOUT_S = 1.0
 SHUTDOWN_STOP_TIMEOUT_S = 0.5
 
@@ -133,6 +136,8 @@ class MecbotDriver(Node):
         self._cmd = None            # latest command in wire units, or None
         self._cmd_time = 0.0        # monotonic time of its arrival
         self._driving = False       # VEL sent since the last STOP
+        self._last_vel_time = -1.0  # monotonic time of the last VEL handed to the link
+        self._vel_deferred = False  # a newer command waits for MIN_VEL_INTERVAL_S
         self._hold = None           # reason the driver refuses to drive, or None
         self._hold_since = 0.0      # monotonic time the hold began
         self._fw_state = FW_UNKNOWN
@@ -261,7 +266,11 @@ class MecbotDriver(Node):
                 self._drive(cmd)
 
     def _on_deadman_timer(self):
-        self._check_deadman()
+        if not self._check_deadman():
+            with self._lock:
+                cmd = self._cmd if self._vel_deferred else None
+            if cmd is not None:
+                self._drive(cmd)
 
     def _check_deadman(self):
         """Send STOP once when cmd_vel has been quiet too long; True if it expired."""
@@ -285,6 +294,12 @@ class MecbotDriver(Node):
         with self._lock:
             if self._hold or self._calibrating:
                 return
+            now = time.monotonic()
+            if now - self._last_vel_time < MIN_VEL_INTERVAL_S:
+                self._vel_deferred = True  # the 50 Hz timer sends the newest one
+                return
+            self._vel_deferred = False
+            self._last_vel_time = now
             recover = self._fw_state == FW_ERROR
             self._driving = True
         if recover:
