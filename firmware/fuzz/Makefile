@@ -6,7 +6,6 @@
 #   make -C firmware/fuzz build   just the binary
 #   make -C firmware/fuzz replay  run every file in regressions/ and corpus/ once
 #   make -C firmware/fuzz open    reproducers of bugs not fixed yet (open/): fail until fixed;
-#                                 built with FUZZ_CHECK_CHIP_BRAKE (see fuzz_app.cpp)
 # (firmware/Makefile: `make -C firmware fuzz-smoke` / `fuzz-long` call these.)
 HERE := $(abspath $(dir $(lastword $(MAKEFILE_LIST))))
 SRC := $(abspath $(HERE)/../mecbot/src)
@@ -16,7 +15,8 @@ CLANGXX ?= clang++
 FUZZ_RUNS ?= 40000
 FUZZ_SMOKE_MAX_SECONDS ?= 55
 FUZZ_SECONDS ?= 600
-FUZZ_FLAGS ?=
+# The chip-brake invariant holds since the brake-retry fix: always checked.
+FUZZ_FLAGS ?= -DFUZZ_CHECK_CHIP_BRAKE
 # An input may use up to 90 s of simulated time; a few ms of CPU normally.
 FUZZ_OPTS := -max_len=512 -timeout=10 -rss_limit_mb=1024 -dict=$(HERE)/mecbot.dict \
              -print_final_stats=1
@@ -64,8 +64,8 @@ long: replay
 # Open bugs: each file in open/ must stop crashing once its bug is fixed;
 # then move it to regressions/ (and, for the chip-brake one, turn the check on).
 open:
-	$(MAKE) build BUILD=$(BUILD)/strict FUZZ_FLAGS=-DFUZZ_CHECK_CHIP_BRAKE
-	@fail=0; for f in $(HERE)/open/*; do \
+	$(MAKE) build BUILD=$(BUILD)/strict
+	@fail=0; for f in $(wildcard $(HERE)/open/*); do \
 	  if $(BUILD)/strict/mecbot_fuzz -runs=1 $$f >/dev/null 2>$(BUILD)/open.log; \
 	  then echo "FIXED (move to regressions/): $$(basename $$f)"; \
 	  else echo "STILL FAILS: $$(basename $$f): $$(grep -m1 'INVARIANT\|runtime error' $(BUILD)/open.log)"; fail=1; fi; \
