@@ -6,6 +6,8 @@ only on localhost, so parallel runs on one machine cannot hear each other.
 
 import os
 import pathlib
+import signal
+import subprocess
 import sys
 import threading
 import time
@@ -105,6 +107,35 @@ def driver(ros, sim):
     wait_until(lambda: node.link_state == 'connected', 10.0, 'driver connected')
     yield node
     node.shutdown()
+
+
+def start_driver_process(sim, **params):
+    """Start the driver as its own process (like `ros2 run mecbot driver`) on the sim link.
+
+    Returns the Popen; its output goes to driver.log in the sim's directory.
+    Stop it with stop_driver_process.
+    """
+    args = [sys.executable, '-m', 'ros2_mecbot.driver_node', '--ros-args',
+            '-p', 'port:=%s' % sim.link]
+    for name, value in params.items():
+        args += ['-p', '%s:=%s' % (name, value)]
+    log = open(sim.workdir / 'driver.log', 'ab')
+    try:
+        return subprocess.Popen(args, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                                stdout=log, stderr=subprocess.STDOUT, cwd=str(REPO))
+    finally:
+        log.close()  # the child keeps its own descriptor
+
+
+def stop_driver_process(proc):
+    """Ctrl-C the driver process (it sends STOP), kill it if it does not exit."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def wait_until(predicate, timeout, what='condition'):

@@ -13,9 +13,8 @@ import threading
 import time
 
 from geometry_msgs.msg import Twist
-import pytest
 
-from conftest import needs_sim, wait_until
+from conftest import needs_sim, start_driver_process, stop_driver_process, wait_until
 
 pytestmark = needs_sim
 
@@ -26,14 +25,6 @@ def _twist(vx=0.0, vy=0.0, wz=0.0):
     msg = Twist()
     msg.linear.x, msg.linear.y, msg.angular.z = float(vx), float(vy), float(wz)
     return msg
-
-
-def _rss_kb():
-    with open('/proc/self/status') as f:
-        for line in f:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1])
-    return 0
 
 
 class Publisher:
@@ -122,10 +113,30 @@ def test_nan_inf_huge_cmd_vel(ros, sim, driver):
         pub.stop()
 
 
-def test_cmd_vel_flood_1khz(ros, sim, driver):
+def _process_rss_kb(pid):
+    with open('/proc/%d/status' % pid) as f:
+        for line in f:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1])
+    return 0
+
+
+def test_cmd_vel_flood_1khz(ros, sim):
+    # The driver runs in its own process, as `ros2 run` starts it: in the test's
+    # process the flood thread and the driver's executor would share one GIL and
+    # the test would measure itself.
+    proc = start_driver_process(sim)
+    try:
+        _flood_against(proc, ros, sim)
+    finally:
+        stop_driver_process(proc)
+    assert proc.returncode == 0, 'driver exit status %s' % proc.returncode
+
+
+def _flood_against(proc, ros, sim):
     pub = Publisher(ros, 20.0).start()
     pub.msg = _twist(vx=0.1)
-    _wait_truth(sim, lambda vx, vy, wz: vx > 0.07, 5.0, 'driving before the flood')
+    _wait_truth(sim, lambda vx, vy, wz: vx > 0.07, 20.0, 'driving before the flood')
     # Baseline: how fast the true velocity follows a change at 20 Hz.
     pub.msg = _twist(vx=-0.1)
     t0 = time.monotonic()
@@ -135,9 +146,8 @@ def test_cmd_vel_flood_1khz(ros, sim, driver):
     _wait_truth(sim, lambda vx, vy, wz: vx > 0.05, 3.0, 'forward again at 20 Hz')
     pub.stop()
 
-    link_before = driver._link.stats
     uart_before = sim.stats()['uart']['rx_bytes']
-    rss_before = _rss_kb()
+    rss_before = _process_rss_kb(proc.pid)
     flood = Publisher(ros, 1000.0)
     flood.msg = _twist(vx=0.1)
     start = time.monotonic()
@@ -154,41 +164,27 @@ def test_cmd_vel_flood_1khz(ros, sim, driver):
                         'true velocity follows the newest command %.1f' % target)
             switch_latency.append(time.monotonic() - t0)
             time.sleep(max(0.0, 1.0 - switch_latency[-1]))
+        rss_after = _process_rss_kb(proc.pid)
     finally:
         flood.stop()
     elapsed = time.monotonic() - start
-    link_after = driver._link.stats
-    uart_after = sim.stats()['uart']['rx_bytes']
-    rss_after = _rss_kb()
-
-    bytes_out = link_after.bytes_out - link_before.bytes_out
-    uart_rx = uart_after - uart_before
+    uart_rx = sim.stats()['uart']['rx_bytes'] - uart_before
     rate_hz = flood.sent / elapsed
-    print('flood: %d cmd_vel in %.1f s (%.0f Hz); link wrote %d B (%.0f B/s, ~%.0f VEL/s); '
-          'UART rx %d B; coalesced %d superseded %d; switch latency max %.2f s '
-          '(%.2f s at 20 Hz); RSS %d -> %d kB'
-          % (flood.sent, elapsed, rate_hz, bytes_out, bytes_out / elapsed,
-             bytes_out / 13.0 / elapsed, uart_rx,
-             link_after.velocity_coalesced - link_before.velocity_coalesced,
-             link_after.velocity_superseded - link_before.velocity_superseded,
+    vel_per_s = uart_rx / len(b'VEL,100,0,0\n') / elapsed
+    print('flood: %d cmd_vel in %.1f s (%.0f Hz); firmware received %d B (%.0f B/s, ~%.0f '
+          'VEL/s); switch latency max %.2f s (%.2f s at 20 Hz); driver RSS %d -> %d kB'
+          % (flood.sent, elapsed, rate_hz, uart_rx, uart_rx / elapsed, vel_per_s,
              max(switch_latency), baseline, rss_before, rss_after))
     assert rate_hz > 300, 'the flood itself did not reach a high rate (%.0f Hz)' % rate_hz
-    # Never more bytes than the wire can carry, with slack for OS buffers.
-    assert bytes_out <= UART_BYTES_PER_S * elapsed + 8192
-    assert uart_rx <= UART_BYTES_PER_S * elapsed * 1.05
-    assert rss_after - rss_before < 50 * 1024, 'memory grew by %d kB' % (rss_after - rss_before)
-    assert driver.link_state == 'connected'
-    assert driver._link.stats.callback_errors == 0
-    # The flood ends: the deadman stops the robot (newest command wins there too).
+    assert proc.poll() is None, 'the driver died under the flood'
+    # Newest command wins: the driver paces VEL to the firmware's 20 ms control
+    # period, so at most ~50 VEL/s reach the wire whatever the input rate, and a
+    # change reaches the wheels about as fast as at 20 Hz (no stale queue ahead).
+    # The wire carries ~880 VEL lines/s: at <= 60/s nothing can queue up in the link.
+    assert vel_per_s <= 60, '%.0f VEL/s: the flood reaches the wire' % vel_per_s
+    # The wheels follow the newest command; the bound is loose because this test's
+    # own process (publishing 1 kHz) and a shared machine delay the truth polling.
+    assert max(switch_latency) <= baseline + 1.0
+    assert rss_after - rss_before < 20 * 1024, 'memory grew by %d kB' % (rss_after - rss_before)
+    # The flood ends: the deadman stops the robot.
     _wait_truth(sim, lambda vx, vy, wz: abs(vx) < 0.01, 3.0, 'deadman stop after the flood')
-    # Newest command wins, strictly: the firmware needs one VEL per 200 ms, so
-    # a driver that coalesces to its keep-alive rate writes at most a few tens
-    # of VEL per second whatever the input rate, and a change reaches the
-    # wheels about as fast as at 20 Hz. Known open bug: the driver writes every
-    # cmd_vel (hundreds of VEL/s); the OS buffers of the pty become a queue of
-    # stale commands, so the link coalesces nothing and a change arrives late.
-    vel_per_s = bytes_out / 13.0 / elapsed
-    if vel_per_s > 100 or max(switch_latency) > baseline + 0.25:
-        pytest.xfail('driver_node writes every cmd_vel: ~%.0f VEL/s, change latency %.2f s '
-                     'vs %.2f s at 20 Hz (owner: driver_node.py; see msg_docs/reliability.md)'
-                     % (vel_per_s, max(switch_latency), baseline))

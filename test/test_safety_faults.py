@@ -22,9 +22,6 @@ def diag_shows(diags, predicate):
     return lambda: any(predicate(*diag_values(m)) for _, m in diags)
 
 
-@pytest.mark.xfail(reason='firmware detects stalls only in MOVING (protocol.md section 12, '
-                   'team choice 13); under VEL a blocked wheel is not reported yet',
-                   strict=False)
 def test_stalled_wheel_under_vel_reports_stall_error(ros, sim, driver):
     diags = ros.collect(DiagnosticArray, '/diagnostics')
     teleop = Teleop(ros).start(0.2)

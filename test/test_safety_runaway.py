@@ -16,16 +16,14 @@ constant). References, as printed:
 Run with ``pytest -s`` to see the figures.
 """
 
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
 import pytest
 
-from conftest import first_braked_after, is_driving, needs_sim, REPO, Teleop, wait_until
+from conftest import first_braked_after, is_driving, needs_sim, start_driver_process
+from conftest import stop_driver_process, Teleop, wait_until
 
 pytestmark = needs_sim
 
@@ -75,21 +73,9 @@ class RxPoller:
 @pytest.fixture
 def driver_process(sim, ros):
     """Run the driver as a subprocess on the sim link; yield the Popen."""
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    log = open(sim.workdir / 'driver.log', 'wb')
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'ros2_mecbot.driver_node', '--ros-args',
-         '-p', 'port:=%s' % sim.link, '-p', 'cmd_vel_timeout:=%s' % CMD_VEL_TIMEOUT],
-        env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(REPO))
+    proc = start_driver_process(sim, cmd_vel_timeout=CMD_VEL_TIMEOUT)
     yield proc
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    log.close()
+    stop_driver_process(proc)
 
 
 def drive_fast(ros, sim):
