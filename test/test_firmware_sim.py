@@ -36,7 +36,7 @@ SIM_DEAD_ZONE = {'FL': 32, 'FR': 36, 'RL': 30, 'RR': 34}
 
 
 def figure(text, *args):
-    """Print one measured figure (visible with pytest -s)."""
+    """Print one measured value for the docs (shown by pytest -s)."""
     print('FIGURE ' + (text % args if args else text), flush=True)
 
 
@@ -656,3 +656,15 @@ def test_busy_rules_during_tmotor_tenc_and_vel(robot_factory):
     assert reply_to('STOP') == ['DONE']          # STOP in IDLE answers too
     with pytest.raises(SessionTimeout):
         fw.next_lines(1, 0.3, lambda t: not t.startswith(TELEMETRY))
+
+
+# ---- the stopping-accuracy benchmark, one move ----------------------------------------
+
+def test_bench_moves_one_move(tmp_path):
+    from ros2_mecbot import bench_moves
+    lines = []
+    rows = bench_moves.run(lines, speed=3.0, targets=(860,), speeds=(100,),
+                           directions=('DIAGFL',), workdir=tmp_path / 'bench')
+    assert len(rows) == 1 and rows[0]['end'] == 'DONE'
+    assert abs(rows[0]['error_ticks']) <= bench_moves.TOLERANCE_TICKS
+    assert any(line.startswith('| DIAGFL | 100 | 860 |') for line in lines)
