@@ -128,8 +128,11 @@ def run(out_lines, speed=3.0, targets=TARGETS, speeds=SPEEDS, directions=DIRECTI
     reader = LineReader(robot.link)
     rows = []
     try:
-        if reader.wait_for(lambda t: t == 'Robot initialized', 10.0) is None:
-            raise RuntimeError('no boot banner from the simulated robot')
+        # the banner can be lost to pyserial's flush inside open(); STOP/DONE proves the link
+        if reader.wait_for(lambda t: t == 'Robot initialized', 3.0) is None:
+            reader.send('STOP')
+            if reader.wait_for(lambda t: t == 'DONE', 5.0) is None:
+                raise RuntimeError('the simulated robot does not answer')
         for direction in directions:
             for move_speed in speeds:
                 for target in targets:

@@ -14,6 +14,32 @@ import serial
 INT_LINE = re.compile(r'^-?\d+$')
 
 
+class _KeepBootSerial(serial.Serial):
+    """pyserial without the input flush inside open().
+
+    pyserial flushes the input queue at the end of open(), after the simulator
+    has already seen the port open and reset the MCU; a host descheduled for a
+    few ms inside open() then loses the boot banner (the simulator starts the
+    firmware at once, with no bootloader delay as a Uno has). Nothing stale
+    can be in the queue: the simulator discards output while no host has the
+    port open.
+    """
+
+    _opening = False
+
+    def open(self):  # noqa: A003 (pyserial's name)
+        """Open without flushing what the freshly reset firmware already sent."""
+        self._opening = True
+        try:
+            super().open()
+        finally:
+            self._opening = False
+
+    def _reset_input_buffer(self):
+        if not self._opening:
+            super()._reset_input_buffer()
+
+
 class SessionTimeout(AssertionError):
     """An expected line did not arrive in time."""
 
@@ -24,7 +50,7 @@ class FirmwareSession:
     def __init__(self, port, baud=115200, read_timeout=0.005):
         """Open the port (on the simulated robot this resets the MCU, like a Uno's DTR)."""
         self.port = port
-        self.serial = serial.Serial(port, baud, timeout=read_timeout)
+        self.serial = _KeepBootSerial(port, baud, timeout=read_timeout)
         self.raw = bytearray()
         self.lines = []
         self.cursor = 0

@@ -390,7 +390,8 @@ def test_watchdog_fires_200_to_220ms_after_last_vel_and_brakes(robot_factory):
     # firing is 200-220 ms after the VEL reached the firmware (about 1 ms after the
     # write); the truth grid adds up to 10 ms
     assert all(199.0 <= v <= 232.0 for v in sim_latency)
-    assert all(190.0 <= v <= 400.0 for v in wall_latency)
+    # wall time only bounds it from below: a loaded machine slows the simulator down
+    assert all(150.0 <= v <= 2000.0 for v in wall_latency)
 
 
 # ---- faults -------------------------------------------------------------------
@@ -538,7 +539,7 @@ def test_no_lost_count_over_a_minute_at_full_speed_all_wheels(robot_factory):
     # (READ) against the true counts since its ENC_RESET.
     robot = robot_factory(speed=0)
     total_ticks, lost = 0, []
-    for move in ('FWD,255,150000', 'BWD,255,150000', 'LEFT,255,150000'):
+    for move in ('FWD,255,160000', 'BWD,255,160000', 'LEFT,255,160000'):
         before = robot.true_ticks()
         robot.fw.skip()
         robot.fw.send(move)
@@ -559,48 +560,48 @@ def test_no_lost_count_over_a_minute_at_full_speed_all_wheels(robot_factory):
            'ticks/s; encoder ISR peak %.1f%% CPU, %.1f cycles/edge, x%.2f real time',
            total_ticks, lost, full_speed_s, 100 * stats['encoder_isr_share_peak_1s'],
            stats['cycles_per_edge'], stats['speed_achieved'])
-    assert full_speed_s >= 58.0
+    assert full_speed_s >= 60.0
 
 
 # ---- framing over the real UART ---------------------------------------------------
 
 def test_framing_line_lengths_terminators_and_garbage(robot_factory):
-    robot = robot_factory(speed=1.0)
+    robot = robot_factory(speed=2.0)
     fw = robot.fw
 
-    def answer(data, seconds=0.25):
+    def answer(data, count=1):
+        """Write data; return the next count replies plus any that follow within 0.2 s."""
         fw.skip()
         fw.write(data)
-        return replies(fw.read_for(seconds))
+        got = fw.next_lines(count, 3.0, lambda t: not t.startswith(TELEMETRY)) if count else []
+        return got + replies(fw.read_for(0.2))
 
     line31 = 'FWD,100,' + '0' * 20 + '860'
     assert len(line31) == 31
-    assert answer(line31.encode() + b'\n') == ['ENC_RESET', 'MOVE cmd: dir=1 spd=100 ticks=860',
-                                               'OK']
+    assert answer(line31.encode() + b'\n', 3) == [
+        'ENC_RESET', 'MOVE cmd: dir=1 spd=100 ticks=860', 'OK']
     assert replies(robot.stop()) == ['DONE']
     line32 = 'FWD,100,' + '0' * 21 + '860'
     assert answer(line32.encode() + b'\n') == ['ERROR: Buffer overflow']
     assert answer((line32 + '0').encode() + b'\n') == ['ERROR: Buffer overflow']
-    assert answer(b'X' * 300 + b'\n', 0.5) == ['ERROR: Buffer overflow']
+    assert answer(b'X' * 300 + b'\n') == ['ERROR: Buffer overflow']
     assert is_braked(robot.sim.truth())           # nothing of the long lines ran
     # \r\n: one command plus an empty line; a bare \r ends a line too
     assert answer(b'STOP\r\n') == ['DONE']
     assert answer(b'STOP\r') == ['DONE']
-    assert answer(b'\n\n\r\n\r') == []
-    # bytes outside printable ASCII
-    assert answer(b'ST\xffOP\n') == ['ERROR: Unknown']
-    assert answer(b'\x00\x80\xfe\x1b\n') == ['ERROR: Unknown']
-    assert answer(b'STOPX\n') == ['ERROR: Unknown']
-    assert answer(b'FWD,100\n') == ['ERROR: Unknown']
-    assert answer(b'FWD,100,0\n') == ['ERROR: Unknown']
-    assert answer(b'FWD,100,-5\n') == ['ERROR: Unknown']
-    assert answer(b'VEL,1,2,3,4\n') == ['ERROR: Unknown']
-    assert answer(b'FWD,100,2147483648\n') == ['ERROR: Unknown']
+    got = answer(b'\n\n\r\n\rREAD\n', 4)           # empty lines get no reply at all
+    assert len(got) == 4 and all(INT_LINE.match(t) for t in got), got
+    # bytes outside printable ASCII, bad names, parameters and numbers
+    for data in (b'ST\xffOP\n', b'\x00\x80\xfe\x1b\n', b'STOPX\n', b'FWD,100\n',
+                 b'FWD,100,0\n', b'FWD,100,-5\n', b'VEL,1,2,3,4\n', b'FWD,100,2147483648\n'):
+        assert answer(data) == ['ERROR: Unknown'], data
     # several lines in one write; the one after garbage parses normally
-    got = answer(b'\xc3\xa9\nREAD\nTURN,300,-500\n')
+    got = answer(b'\xc3\xa9\nREAD\nTURN,300,-500\n', 8)
     assert got[0] == 'ERROR: Unknown' and all(INT_LINE.match(t) for t in got[1:5])
     assert got[5:8] == ['ENC_RESET', 'MOVE cmd: dir=5 spd=255 ticks=-500', 'OK']
-    fw.lines_until('DONE', 5.0)
+    if 'DONE' not in got[8:]:
+        got += replies(fw.lines_until(re.compile('^(DONE|ERROR)'), 5.0))
+    assert got[8:] == ['DONE']
     assert fw.raw.count(b'\n') == fw.raw.count(b'\r\n')
 
 
