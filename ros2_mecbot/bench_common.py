@@ -222,7 +222,9 @@ class PtyRig:
     It is a latency rig, not the firmware: it answers ``STOP`` with ``DONE``
     (so the driver's link handshake succeeds) and the first ``VEL`` after a
     STOP with ``OK``, nothing else. Every complete line is kept as
-    (monotonic time of the read that completed it, bytes without terminator).
+    (monotonic time of the read that completed it, bytes without terminator,
+    number of that read): lines that share a read were queued in the pty while
+    this reader was not running.
     """
 
     def __init__(self):
@@ -240,6 +242,7 @@ class PtyRig:
 
     def _run(self):
         pending = b''
+        reads = 0
         while not self._closing.is_set():
             ready, _, _ = select.select([self.master], [], [], 0.2)
             if not ready:
@@ -250,11 +253,12 @@ class PtyRig:
                 time.sleep(0.01)
                 continue
             now = time.monotonic()
+            reads += 1
             pending += data
             while b'\n' in pending:
                 line, pending = pending.split(b'\n', 1)
                 line = line.rstrip(b'\r')
-                self.lines.append((now, line))
+                self.lines.append((now, line, reads))
                 self._answer(line)
 
     def _answer(self, line):
@@ -267,15 +271,15 @@ class PtyRig:
             os.write(self.master, b'OK\r\n')
 
     def vel_lines(self, since=0.0, until=math.inf):
-        """Return [(time, (vx, vy, wz), nbytes)] of the VEL lines read in [since, until]."""
+        """Return [(time, (vx, vy, wz), nbytes, read number)] of VEL lines read in the window."""
         result = []
-        for t, line in list(self.lines):
+        for t, line, read in list(self.lines):
             if since <= t <= until and line.startswith(b'VEL,'):
                 try:
                     values = tuple(int(v) for v in line[4:].split(b','))
                 except ValueError:
                     continue
-                result.append((t, values, len(line) + 1))
+                result.append((t, values, len(line) + 1, read))
         return result
 
     def close(self):

@@ -42,7 +42,7 @@ class _Commander:
         self._twist = Twist
         self.pub = ros.node.create_publisher(Twist, topic, 10)
         self.serial = 0
-        self.sent = {}  # wire tuple -> publish time
+        self.sent = {}  # wire tuple -> (serial number, publish time)
 
     def publish_next(self):
         vx, vy = command_values(self.serial)
@@ -52,7 +52,7 @@ class _Commander:
         wire = proto.twist_to_wire(vx, vy, 0.0)
         now = time.monotonic()
         self.pub.publish(msg)
-        self.sent[wire] = now
+        self.sent[wire] = (self.serial - 1, now)
         return now
 
     def run(self, rate_hz, count):
@@ -70,20 +70,39 @@ class _Commander:
 
 
 def _latencies(rig, sent_window, since, until):
-    """Return (latencies ms, matched, line bytes) of the first VEL carrying each command."""
-    first_seen = {}
-    sizes = []
-    for t, values, nbytes in rig.vel_lines(since, until):
-        if values in sent_window and values not in first_seen:
-            first_seen[values] = t
+    """Return (latencies ms, exact, served, line bytes) for the commands in sent_window.
+
+    A command counts as served when the wire first carries it or a newer command
+    (both designs write only the latest command, so a superseded one is served by
+    its successor); its latency is that time minus its publish time. ``exact``
+    counts commands whose own value reached the wire.
+    """
+    by_serial = sorted(sent_window.values())
+    serial_of = {wire: serial for wire, (serial, _) in sent_window.items()}
+    seen, sizes, lat = set(), [], []
+    next_index = 0
+    for t, values, nbytes, _ in rig.vel_lines(since, until):
+        serial = serial_of.get(values)
+        if serial is None:
+            continue
+        if values not in seen:
+            seen.add(values)
             sizes.append(nbytes)
-    lat = [(first_seen[v] - sent_window[v]) * 1000.0 for v in first_seen]
-    return lat, len(first_seen), sizes
+        while next_index < len(by_serial) and by_serial[next_index][0] <= serial:
+            lat.append((t - by_serial[next_index][1]) * 1000.0)
+            next_index += 1
+    return lat, len(seen), len(lat), sizes
 
 
 def _gaps_ms(rig, since, until):
-    times = [t for t, _, _ in rig.vel_lines(since, until)]
-    return [(b - a) * 1000.0 for a, b in zip(times, times[1:])]
+    """Return (gaps ms, gaps over target that end in a read holding several VEL lines)."""
+    lines = rig.vel_lines(since, until)
+    reads = {}
+    for _, _, _, read in lines:
+        reads[read] = reads.get(read, 0) + 1
+    gaps = [(b[0] - a[0]) * 1000.0 for a, b in zip(lines, lines[1:])]
+    queued = sum(1 for g, b in zip(gaps, lines[1:]) if g > GAP_TARGET_MS and reads[b[3]] > 1)
+    return gaps, queued
 
 
 class _Rigs:
@@ -141,55 +160,61 @@ def run_latency(workdir, rates=(10.0, 50.0, 200.0), count=2000, warmup=20):
             time.sleep(0.3)
             sent = dict(rigs.commander.sent)
             until = time.monotonic()
-            lat, matched, sizes = _latencies(rigs.driver_rig, sent, t0, until)
-            nlat, nmatched, _ = _latencies(rigs.naive_rig, sent, t0, until)
+            lat, matched, served, sizes = _latencies(rigs.driver_rig, sent, t0, until)
+            nlat, nmatched, nserved, _ = _latencies(rigs.naive_rig, sent, t0, until)
             floor = [wire_time_s(n) * 1000.0 for n in sizes] or [wire_time_s(12) * 1000.0]
-            gaps = _gaps_ms(rigs.driver_rig, t0, t1)
+            gaps, queued = _gaps_ms(rigs.driver_rig, t0, t1)
             over = sum(1 for v in lat if v > LATENCY_TARGET_MS)
-            results.append({'rate': rate, 'p99': percentile(lat, 99), 'matched': matched,
+            results.append({'rate': rate, 'p99': percentile(lat, 99), 'served': served,
                             'over': over, 'p50': percentile(lat, 50),
                             'count': count, 'floor': percentile(floor, 50),
                             'naive_p99': percentile(nlat, 99)})
             rows.append(['%g' % rate, 'driver (send on command + 10 Hz keep-alive)',
-                         count, matched, fmt(percentile(lat, 50)), fmt(percentile(lat, 99)),
-                         fmt(max(lat) if lat else None)])
+                         count, matched, served, fmt(percentile(lat, 50)),
+                         fmt(percentile(lat, 99)), fmt(max(lat) if lat else None)])
             rows.append(['%g' % rate, 'naive: send only from a 10 Hz timer', count, nmatched,
-                         fmt(percentile(nlat, 50)), fmt(percentile(nlat, 99)),
+                         nserved, fmt(percentile(nlat, 50)), fmt(percentile(nlat, 99)),
                          fmt(max(nlat) if nlat else None)])
             rows.append(['%g' % rate, 'physical floor: line bytes x 10 bit / 115200 Bd',
-                         '-', '-', fmt(percentile(floor, 50)), fmt(percentile(floor, 99)),
+                         '-', '-', '-', fmt(percentile(floor, 50)), fmt(percentile(floor, 99)),
                          fmt(max(floor))])
             gap_rows.append(['%g' % rate, len(gaps), fmt(percentile(gaps, 99)),
-                             fmt(percentile(gaps, 99.9)), fmt(max(gaps) if gaps else None)])
+                             fmt(percentile(gaps, 99.9)), fmt(max(gaps) if gaps else None),
+                             queued])
             time.sleep(1.0)  # cmd_vel_timeout: the driver sends STOP, the rig says DONE
     finally:
         rigs.close()
     lines = ['Latency from `publish()` of a /cmd_vel (distinct value each) to the read of '
              'the last byte of the VEL line carrying that value on the pty master. '
              'The pty moves bytes at memory speed, so a real 115200 Bd UART adds the '
-             'physical floor (shown) on top. "on wire" counts commands whose value '
-             'reached the wire at all (the rest were superseded by a newer command '
-             'before they were written). The naive node subscribes to the same '
+             'physical floor (shown) on top. A command is served when the wire first '
+             'carries it or a newer command (both designs send only the latest, so a '
+             'superseded command is served by its successor); latency percentiles are '
+             'over all served commands. "exact" counts commands whose own value reached '
+             'the wire. The naive node subscribes to the same '
              '/cmd_vel in the same run; it is a minimal node in '
              '`ros2_mecbot/bench_latency.py` using the same SerialLink, because the '
              'driver has no timer-only switch. At 10 Hz input the naive latency is '
              'the fixed phase between the publisher and the timer (anywhere in 0-100 ms, '
              'set by when each started), so its spread there is small but its level is '
              'chance.', '']
-    lines += table(['input Hz', 'design', 'commands', 'on wire', 'p50 ms', 'p99 ms',
+    lines += table(['input Hz', 'design', 'commands', 'exact', 'served', 'p50 ms', 'p99 ms',
                     'max ms'], rows)
     lines += ['', 'Gaps between consecutive VEL lines of the driver while these commands '
-              'flowed (watchdog %.0f ms, target max <= %.0f ms):'
+              'flowed (watchdog %.0f ms, target max <= %.0f ms). "queued" counts gaps '
+              'over target that end in a read holding several VEL lines: those lines '
+              'waited in the pty for the reader of this benchmark, so that gap is at least '
+              'partly the rig being late, not the driver:'
               % (WATCHDOG_MS, GAP_TARGET_MS), '']
-    lines += table(['input Hz', 'gaps', 'p99 ms', 'p99.9 ms', 'max ms'], gap_rows)
+    lines += table(['input Hz', 'gaps', 'p99 ms', 'p99.9 ms', 'max ms', 'queued'], gap_rows)
     misses = []
     for r in results:
         if not r['p99'] <= LATENCY_TARGET_MS:
             misses.append(
                 'cmd_vel-to-wire p99 at %g Hz input is %s ms (target <= %.1f ms; p50 %s ms; '
-                '%d of %d matched commands over %.0f ms; naive design p99 %s ms, wire floor '
+                '%d of %d served commands over %.0f ms; naive design p99 %s ms, wire floor '
                 '%s ms).' % (r['rate'], fmt(r['p99']), LATENCY_TARGET_MS, fmt(r['p50']),
-                             r['over'], r['matched'], LATENCY_TARGET_MS, fmt(r['naive_p99']),
+                             r['over'], r['served'], LATENCY_TARGET_MS, fmt(r['naive_p99']),
                              fmt(r['floor'])))
     return {'title': 'Command latency (cmd_vel to wire)', 'lines': lines, 'misses': misses,
             'results': results}
@@ -206,7 +231,7 @@ def run_keepalive(workdir, seconds=60.0, rate=KEEPALIVE_INPUT_HZ):
             rigs = _Rigs(workdir, '/bench_keepalive', naive=False)
             t0, t1 = rigs.commander.run(rate, max(2, int(seconds * rate)))
             time.sleep(0.05)
-            gaps = _gaps_ms(rigs.driver_rig, t0, t1 + 0.001)
+            gaps, queued = _gaps_ms(rigs.driver_rig, t0, t1 + 0.001)
         finally:
             if rigs is not None:
                 rigs.close()
@@ -216,7 +241,7 @@ def run_keepalive(workdir, seconds=60.0, rate=KEEPALIVE_INPUT_HZ):
         over_watchdog = sum(1 for g in gaps if g >= WATCHDOG_MS)
         rows.append([label, '%g' % rate, len(gaps), fmt(percentile(gaps, 50)),
                      fmt(percentile(gaps, 99)), fmt(percentile(gaps, 99.9)), fmt(worst),
-                     over_watchdog])
+                     over_watchdog, queued])
         if worst is None or worst > GAP_TARGET_MS:
             misses.append('VEL keep-alive max gap (%s) is %s ms (target <= %.0f ms, '
                           'watchdog %.0f ms; %d gaps reached the watchdog).'
@@ -227,7 +252,7 @@ def run_keepalive(workdir, seconds=60.0, rate=KEEPALIVE_INPUT_HZ):
              'firmware watchdog fires at %.0f ms.' % (rate, seconds, GAP_TARGET_MS,
                                                       WATCHDOG_MS), '']
     lines += table(['machine', 'input Hz', 'gaps', 'p50 ms', 'p99 ms', 'p99.9 ms', 'max ms',
-                    '>= watchdog'], rows)
+                    '>= watchdog', 'queued'], rows)
     return {'title': 'VEL keep-alive', 'lines': lines, 'misses': misses}
 
 
