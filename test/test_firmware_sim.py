@@ -169,6 +169,24 @@ def test_position_move_transcript_and_stopping_accuracy(robot_factory):
     assert abs(after['y'] - before['y']) * 1000.0 <= 2.0
 
 
+@pytest.mark.xfail(reason='firmware bug: short moves (<= ~200 ticks, ~12 mm) overshoot by '
+                   '~40 ticks (2.4 mm) at every speed and direction, beyond the 34-tick '
+                   'tolerance of protocol.md 6.3 (e.g. FWD,100,100 ends at 141 true ticks); '
+                   'see bench_moves', strict=False)
+@pytest.mark.parametrize('target', [100, 200])
+def test_short_move_stops_within_34_ticks(robot_factory, target):
+    robot = robot_factory(speed=3.0)
+    before = robot.true_ticks()
+    robot.fw.skip()
+    robot.fw.send('FWD,100,%d' % target)
+    assert replies(robot.fw.lines_until(re.compile('^(DONE|ERROR)'), 5.0))[-1] == 'DONE'
+    robot.fw.read_for(0.3)
+    progress = sum(b - a for a, b in zip(before, robot.true_ticks())) / 4
+    figure('FWD,100,%d: true progress %.1f ticks (error %+.1f)', target, progress,
+           progress - target)
+    assert abs(progress - target) <= 34
+
+
 def test_vel_transcript_ok_then_odom_at_20hz_and_silent_updates(robot_factory):
     robot = robot_factory(speed=1.0)
     robot.fw.skip()
