@@ -82,7 +82,8 @@ def test_nan_inf_huge_cmd_vel(ros, sim, driver):
             pub.msg = bad
             _wait_truth(sim, lambda vx, vy, wz: abs(vx) < 0.01 and abs(vy) < 0.01
                         and abs(wz) < 0.05, 2.0, 'stop on non-finite cmd_vel')
-            assert driver._stats['rejected_cmd_vel'] > rejected
+            wait_until(lambda: driver._stats['rejected_cmd_vel'] > rejected, 2.0,
+                       'the non-finite cmd_vel counted as rejected')
         # Huge finite values saturate with the direction kept.
         pub.msg = _twist(vx=1e300)
         _wait_truth(sim, lambda vx, vy, wz: vx > 0.35 and abs(vy) < 0.03, 5.0,

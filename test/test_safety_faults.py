@@ -95,11 +95,12 @@ def test_line_noise_and_dropped_bytes(ros, sim, driver, fault):
              driver._stats['firmware_errors']))
     wait_until(diag_shows(diags, lambda lvl, msg, v: int(v['unrecognised']) > 0
                           or int(v['overflowed']) > 0), 4.0, 'garbage counted in /diagnostics')
-    # Normal service again: ODOM at 20 Hz, the robot driving, state OK.
+    # Normal service again: the robot driving, ODOM at 20 Hz, state OK. (Dropped
+    # bytes may have cost a VEL and tripped the watchdog: recovery comes first.)
+    wait_until(lambda: driver.firmware_state == 'velocity', 5.0, 'driving')
     n = len(odom)
     time.sleep(1.0)
     assert len(odom) - n >= 15
-    wait_until(lambda: driver.firmware_state == 'velocity', 3.0, 'driving')
     assert is_driving(sim.truth())
     wait_until(diag_shows(diags[-2:] if len(diags) > 2 else diags,
                           lambda lvl, msg, v: lvl == DiagnosticStatus.OK), 4.0, 'OK again')
