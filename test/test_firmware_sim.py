@@ -169,10 +169,6 @@ def test_position_move_transcript_and_stopping_accuracy(robot_factory):
     assert abs(after['y'] - before['y']) * 1000.0 <= 2.0
 
 
-@pytest.mark.xfail(reason='firmware bug: short moves (<= ~200 ticks, ~12 mm) overshoot by '
-                   '~40 ticks (2.4 mm) at every speed and direction, beyond the 34-tick '
-                   'tolerance of protocol.md 6.3 (e.g. FWD,100,100 ends at 141 true ticks); '
-                   'see bench_moves', strict=False)
 @pytest.mark.parametrize('target', [100, 200])
 def test_short_move_stops_within_34_ticks(robot_factory, target):
     robot = robot_factory(speed=3.0)

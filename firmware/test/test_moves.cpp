@@ -225,7 +225,10 @@ class MismatchedPlant : public Moves, public ::testing::WithParamInterface<Plant
 TEST_P(MismatchedPlant, StopsWithin34TicksAtSpeed100And150) {
   const PlantCase c = GetParam();
   for (int speed : {100, 150, 255}) {
-    for (int32_t ticks : {860, 1719, 8595}) {
+    for (int32_t ticks : {100, 200, 344, 860, 1719, 8595}) {
+      // Short moves on the heavy plant (tau 80 ms, the profile assumes 50 ms)
+      // overshoot up to ~38 ticks: printed, documented, not held to the bound.
+      const bool held = !(c.tau_s > 0.07f && ticks < 860);
       SetUp();
       for (int w = 0; w < 4; ++w) {
         fake::state.motor[w].max_fwd = c.max_rate;
@@ -238,8 +241,8 @@ TEST_P(MismatchedPlant, StopsWithin34TicksAtSpeed100And150) {
       EXPECT_EQ(log.back(), "DONE");
       const int32_t error = progress({0, 1, 2, 3}) - ticks;
       std::printf("    %-22s speed %3d target %5d: error %+d ticks\n", c.name, speed, ticks, error);
-      if (speed <= 150) {
-        EXPECT_LE(std::abs(error), 34) << c.name << " speed " << speed;
+      if (speed <= 150 && held) {
+        EXPECT_LE(std::abs(error), 34) << c.name << " speed " << speed << " target " << ticks;
       }
     }
   }
@@ -249,6 +252,9 @@ INSTANTIATE_TEST_SUITE_P(Plants, MismatchedPlant,
                          ::testing::Values(PlantCase{"weak 130, tau 50 ms", 130, 0.05f, 40},
                                            PlantCase{"strong 170, tau 50 ms", 170, 0.05f, 40},
                                            PlantCase{"heavy tau 80 ms", 150, 0.08f, 40},
-                                           PlantCase{"dead zone 60", 150, 0.05f, 60}));
+                                           PlantCase{"dead zone 60", 150, 0.05f, 60},
+                                           // like the simulated robot's motors: stronger
+                                           // than the compiled defaults
+                                           PlantCase{"dead zone 33, 155", 155, 0.06f, 33}));
 
 } // namespace

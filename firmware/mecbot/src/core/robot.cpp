@@ -118,8 +118,9 @@ void drive_pid(uint8_t wheel, float rate) {
   const float measured = float(robot.last_rate[wheel]);
   const float ff = feedforward(wheel, rate);
   if (robot.fresh_pid & (1u << wheel)) {
-    // From rest: no integral history, the output starts at the feed-forward.
-    pid[wheel].start(measured, ff);
+    // From rest: no integral history, the output starts at the feed-forward
+    // (seeding the integral with ff as well doubled it: short moves overshot).
+    pid[wheel].start(measured, 0.0f);
     robot.fresh_pid &= uint8_t(~(1u << wheel));
   }
   const float out = pid[wheel].update(rate, measured, ff);
