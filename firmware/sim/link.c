@@ -184,10 +184,17 @@ void link_poll_fds(sim_t *s, struct pollfd *fds, int *n)
 	if (s->master_fd < 0)
 		return;
 	fds[*n].fd = s->master_fd;
-	fds[*n].events = POLLIN | (s->host_tx_len ? POLLOUT : 0);
+	int tx_ready = s->host_tx_len > 0 && wall_now() >= s->tx_hold_until;
+	fds[*n].events = POLLIN | (tx_ready ? POLLOUT : 0);
 	fds[*n].revents = 0;
 	(*n)++;
 }
+
+// A host's open() (pyserial) flushes its input buffer after the line is up. On
+// a real Uno the bootloader runs for a while after the DTR reset, so the banner
+// comes later; here the firmware boots at once, so its first output is held back
+// for that long instead of being written into the host's flush.
+#define OPEN_OUTPUT_HOLD_S 0.1
 
 static void host_opened(sim_t *s)
 {
@@ -195,6 +202,7 @@ static void host_opened(sim_t *s)
 	s->host_rx_len = 0;
 	s->host_tx_len = 0;
 	tcflush(s->master_fd, TCIOFLUSH);
+	s->tx_hold_until = wall_now() + OPEN_OUTPUT_HOLD_S;
 	if (s->reset_on_open)
 		sim_reset_mcu(s, 0);
 }
@@ -232,7 +240,7 @@ void link_service(sim_t *s, struct pollfd *fds, int n)
 				s->host_rx_len += (int)r;
 		}
 	}
-	if (s->host_tx_len > 0) {
+	if (s->host_tx_len > 0 && wall_now() >= s->tx_hold_until) {
 		ssize_t w = write(s->master_fd, s->host_tx, s->host_tx_len);
 		if (w > 0) {
 			memmove(s->host_tx, s->host_tx + w, s->host_tx_len - w);

@@ -100,6 +100,7 @@ typedef struct sim_t {
 	char pty_name[128];
 	int host_open;           // a host has the slave end open
 	double replug_at;        // wall time to re-create the pty (unplugged)
+	double tx_hold_until;    // wall time before which firmware output waits (see link.c)
 	uint8_t host_rx[4096];   // host -> firmware, waiting for the UART
 	int host_rx_len;
 	uint8_t host_tx[65536];  // firmware -> host, waiting for the pty
