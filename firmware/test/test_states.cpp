@@ -299,6 +299,24 @@ TEST_F(States, I2cFaultAfterFiveConsecutiveFailures) {
   EXPECT_TRUE(without(run(100), {"ENC", "ODOM"}).empty());
 }
 
+// STOP clears the fault, but a bus that is still dead must not leave the host
+// believing the robot is fine: the brake retries in IDLE count as transfers.
+TEST_F(States, StopOnADeadBusReportsTheFaultAgain) {
+  enter_velocity();
+  fake::state.fail_all_writes = true;
+  EXPECT_EQ(without(run(200), {"ENC", "ODOM"}), Lines({"ERROR: I2C fault"}));
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  EXPECT_EQ(without(run(200), {"ENC"}), Lines({"ERROR: I2C fault"}));
+  EXPECT_EQ(robot_state(), STATE_ERROR);
+  // Once the bus works, STOP gives a quiet IDLE with the motors braked.
+  fake::state.fail_all_writes = false;
+  EXPECT_EQ(reply("STOP\n"), kDone);
+  EXPECT_TRUE(without(run(500), {"ENC"}).empty());
+  EXPECT_EQ(robot_state(), STATE_IDLE);
+  for (int w = 0; w < 4; ++w) EXPECT_EQ(fake::state.pwm[w], 0);
+}
+
 TEST_F(States, I2cFailuresMustBeConsecutive) {
   enter_velocity();
   for (int i = 0; i < 10; ++i) {

@@ -398,12 +398,13 @@ void robot_control_tick(uint32_t now) {
     break;
   }
   // Where no motor should turn, a brake lost to a failed transfer is retried
-  // every tick until the chip has taken it (not counted as a new fault).
+  // every tick until the chip has taken it. Outside ERROR the retries count as
+  // transfers, so a bus still dead after STOP is reported again, not hidden.
   const bool motors_off = robot.state == STATE_IDLE || robot.state == STATE_ERROR ||
                           (robot.state == STATE_TESTING && !robot.mode.test.motor_test);
   if (motors_off && robot.unbraked != 0) {
     for (uint8_t w = 0; w < 4; ++w) {
-      if (robot.unbraked & (1u << w)) write_motor(w, 0, false);
+      if (robot.unbraked & (1u << w)) write_motor(w, 0, robot.state != STATE_ERROR);
     }
   }
   check_i2c(now);
