@@ -23,7 +23,7 @@ static const char *vector_names[26] = {
 
 static int is_encoder_vector(int v)
 {
-	return v == 3 || v == 4 || v == 5; // PCINT0..2
+	return v >= 1 && v <= 5; // INT0, INT1 (FL), PCINT0..2 (RL, RR, FR); see config.h
 }
 
 static void heartbeat_hook(struct avr_irq_t *irq, uint32_t value, void *param)

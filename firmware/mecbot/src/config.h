@@ -45,10 +45,10 @@
  * their encoders count the shaft. Bit i set = wheel i reversed (motor and encoder). */
 #define WHEEL_REVERSED_MASK ((1u << WHEEL_FR) | (1u << WHEEL_RR))
 
-/* ---- Encoders (quadrature, decoded x4 by pin-change interrupts) ----------
+/* ---- Encoders (quadrature, decoded x4 by pin interrupts, one vector each) --
  * Shaft-forward sequence on (A,B): 00 -> 10 -> 11 -> 01 -> 00 (A leads B).
  * Arduino pins / AVR port bits:
- *   FL: A=D2 (PD2)  B=D3 (PD3)   PCINT2 vector (port D)
+ *   FL: A=D2 (PD2)  B=D3 (PD3)   INT0 / INT1 vectors (any change)
  *   FR: A=D4 (PD4)  B=D5 (PD5)   PCINT2 vector (port D)
  *   RL: A=D8 (PB0)  B=D9 (PB1)   PCINT0 vector (port B)
  *   RR: A=A0 (PC0)  B=A1 (PC1)   PCINT1 vector (port C)

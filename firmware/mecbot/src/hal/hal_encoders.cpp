@@ -1,4 +1,4 @@
-// Quadrature encoders, decoded x4 by pin-change interrupts.
+// Quadrature encoders, decoded x4 by pin interrupts: one vector per encoder.
 //
 // The ISRs only decode and count; signs, snapshots and zeroing happen in the
 // main loop with interrupts briefly disabled. Counts are kept in shaft sign;
@@ -18,7 +18,10 @@ constexpr char kPort[WHEEL_COUNT] = ENC_PORTS;
 constexpr uint8_t kABit[WHEEL_COUNT] = ENC_A_BITS;
 constexpr uint8_t kBBit[WHEEL_COUNT] = ENC_B_BITS;
 
-// The ISRs below are written for this port assignment (one vector per port).
+// The ISRs below are written for this assignment: FL on D2/D3 (the external
+// interrupt pins INT0/INT1), FR on port D's pin-change vector, RL on port B's,
+// RR on port C's. One vector per encoder: a shared vector would decode both of
+// its encoders on every edge (measured: 100+ cycles instead of ~78).
 static_assert(kPort[WHEEL_FL] == 'D' && kPort[WHEEL_FR] == 'D' && kPort[WHEEL_RL] == 'B' &&
                   kPort[WHEEL_RR] == 'C',
               "encoder ISRs assume FL, FR on port D, RL on port B, RR on port C");
@@ -32,6 +35,8 @@ constexpr uint8_t kMaskD = pair_mask(WHEEL_FL) | pair_mask(WHEEL_FR);
 constexpr uint8_t kMaskB = pair_mask(WHEEL_RL);
 constexpr uint8_t kMaskC = pair_mask(WHEEL_RR);
 static_assert((pair_mask(WHEEL_FL) & pair_mask(WHEEL_FR)) == 0, "FL and FR pins overlap");
+static_assert(kABit[WHEEL_FL] == 2 && kBBit[WHEEL_FL] == 3, "FL must be on D2/D3 (INT0/INT1)");
+constexpr uint8_t kMaskFR = pair_mask(WHEEL_FR);
 
 // Decoder in the contract's terms: index (prev << 2) | cur with
 // cur = (A << 1) | B. Shaft-forward (A,B) 00 -> 10 -> 11 -> 01 -> 00 is
@@ -125,19 +130,18 @@ __attribute__((always_inline)) inline uint8_t pair(uint8_t pins, uint8_t w) {
 // ISR cost, counted instruction by instruction in `avr-objdump -d` of the
 // linked ELF (avr-gcc 5.4 -Os -flto), CPU cycles at 16 MHz including the
 // 4-cycle interrupt response, the vector JMP (3) and RETI (4):
-//   PCINT0 (RL), PCINT1 (RR): 78 cycles (4.9 us) per counted edge,
-//                             56 when the pair did not step (glitch, bounce)
-//   PCINT2 (FL+FR):          104 cycles (6.5 us) when one encoder stepped,
-//                            126 (7.9 us) when both did, 82 when neither
-// Of that, 34 cycles are the prologue/epilogue (4 registers + SREG, r0, r1).
+//   each vector: ~78 cycles (4.9 us) per counted edge, ~56 when the pair did
+//   not step (glitch, bounce); 34 of them are the prologue/epilogue.
 // At the calibrated top speed (150 ticks per 20 ms = 7500 edges/s per wheel,
-// all four wheels) that is about 30000 x 85 = 2.6 M cycles/s: 16 % of the CPU.
+// all four wheels) that is about 30000 x 78 = 2.3 M cycles/s: 14.6 % of the
+// CPU (the simulated robot measures it: `stats`, msg_docs/benchmarks.md).
 // Re-count after changing this file or the compiler: `make -C firmware disasm`.
-ISR(PCINT2_vect) {
-  const uint8_t pins = PIND;
-  step(WHEEL_FL, pair(pins, WHEEL_FL));
-  step(WHEEL_FR, pair(pins, WHEEL_FR));
-}
+ISR(INT0_vect) { step(WHEEL_FL, pair(PIND, WHEEL_FL)); } // FL's A edge
+// FL's B edge: the same handler. (Written out twice, avr-gcc folds the copy into
+// a CALL of the first ISR, whose RETI then re-enables interrupts mid-handler.)
+ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
+
+ISR(PCINT2_vect) { step(WHEEL_FR, pair(PIND, WHEEL_FR)); }
 
 ISR(PCINT0_vect) { step(WHEEL_RL, pair(PINB, WHEEL_RL)); }
 
@@ -159,10 +163,14 @@ void hal_encoders_start() {
     g_prev4[WHEEL_FR] = static_cast<uint8_t>(pair(d, WHEEL_FR) << 2);
     g_prev4[WHEEL_RL] = static_cast<uint8_t>(pair(b, WHEEL_RL) << 2);
     g_prev4[WHEEL_RR] = static_cast<uint8_t>(pair(c, WHEEL_RR) << 2);
-    PCMSK2 |= kMaskD; // PCINT18..21 = PD2..PD5
-    PCMSK0 |= kMaskB; // PCINT0..1 = PB0..PB1
-    PCMSK1 |= kMaskC; // PCINT8..9 = PC0..PC1
-    PCIFR = _BV(PCIF0) | _BV(PCIF1) | _BV(PCIF2); // drop edges seen while pulling up
+    EICRA = _BV(ISC00) | _BV(ISC10); // INT0, INT1 (FL) on any logical change
+    PCMSK2 |= kMaskFR; // PCINT20..21 = PD4..PD5
+    PCMSK0 |= kMaskB;  // PCINT0..1 = PB0..PB1
+    PCMSK1 |= kMaskC;  // PCINT8..9 = PC0..PC1
+    // Drop edges seen while pulling up, then enable.
+    EIFR = _BV(INTF0) | _BV(INTF1);
+    PCIFR = _BV(PCIF0) | _BV(PCIF1) | _BV(PCIF2);
+    EIMSK |= _BV(INT0) | _BV(INT1);
     PCICR |= _BV(PCIE0) | _BV(PCIE1) | _BV(PCIE2);
   }
 }
