@@ -18,7 +18,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -167,7 +167,11 @@ class MecbotDriver(Node):
                 self._tf_pub = self.create_publisher(TFMessage, '/tf', 100)
 
         cmd_type = TwistStamped if p('cmd_vel_stamped') else Twist
-        self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, 10)
+        # Depth 1: only the newest command matters; a burst must not queue up behind
+        # the executor. The keep-alive and deadman timers have a group of their own so
+        # a cmd_vel flood cannot starve them (MultiThreadedExecutor).
+        self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, 1)
+        self._timer_group = MutuallyExclusiveCallbackGroup()
 
         self._service_group = ReentrantCallbackGroup()
         # Reentrant: a second call must reach _on_calibrate (and be refused at once) while
@@ -179,8 +183,10 @@ class MecbotDriver(Node):
         self.create_service(Trigger, 'calibrate', self._on_calibrate,
                             callback_group=self._calib_group)
 
-        self.create_timer(1.0 / p('vel_rate'), self._on_vel_timer)
-        self.create_timer(DEADMAN_CHECK_PERIOD_S, self._on_deadman_timer)
+        self.create_timer(1.0 / p('vel_rate'), self._on_vel_timer,
+                          callback_group=self._timer_group)
+        self.create_timer(DEADMAN_CHECK_PERIOD_S, self._on_deadman_timer,
+                          callback_group=self._timer_group)
         self.create_timer(ODOM_FILL_PERIOD_S, self._on_odom_fill_timer)
         self.create_timer(p('diagnostics_period'), self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -484,11 +484,9 @@ def test_i2c_fault_reported_firmware_keeps_answering_and_recovers(robot_factory)
     assert len(robot.fw.read_counts()) == 4
     robot.fw.send('STOP')
     robot.fw.expect('DONE', 1.0)
-    robot.fw.expect(ENC, 2.0)
-    # the bus is still dead: the next move's motor writes fail and the fault comes back
-    # (brake retries in IDLE are not counted as a new fault)
-    robot.fw.send('FWD,100,500')
-    robot.fw.expect('ERROR: I2C fault', 2.0)
+    # the bus is still dead: the brake retries in IDLE count as transfers, so the
+    # fault comes back by itself (a host never sees a quiet IDLE over a dead bus)
+    robot.fw.expect('ERROR: I2C fault', 1.0)
     robot.fw.send('FWD,100,500')
     assert robot.fw.next_lines(1, 2.0, lambda t: not t.startswith('ENC,')) == ['BUSY']
     assert len(robot.fw.read_counts()) == 4
