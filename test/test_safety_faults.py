@@ -24,6 +24,7 @@ def diag_shows(diags, predicate):
 
 def test_stalled_wheel_under_vel_reports_stall_error(ros, sim, driver):
     diags = ros.collect(DiagnosticArray, '/diagnostics')
+    odom = ros.collect(Odometry, 'odom')
     teleop = Teleop(ros).start(0.2)
     wait_driving(sim)
     sim.control('stall FL on')
@@ -33,9 +34,22 @@ def test_stalled_wheel_under_vel_reports_stall_error(ros, sim, driver):
                               and 'Stalled' in v['last firmware error']), 3.0,
                    'stall in /diagnostics')
         assert is_braked(sim.truth())
+        # Commands still flowing: the driver does not drive through the error.
+        time.sleep(0.5)
+        assert is_braked(sim.truth())
     finally:
         sim.control('stall FL off')
         teleop.stop()
+    # The operator lets go (cmd_vel quiet), then drives again: normal service.
+    time.sleep(1.0)
+    teleop = Teleop(ros).start(0.2)
+    try:
+        wait_driving(sim)
+        wait_until(lambda: driver.firmware_state == 'velocity', 3.0, 'driving again')
+    finally:
+        teleop.stop()
+    wait_stopped(driver, sim)
+    assert max_step(odom) < 0.05, 'odometry jumped'
 
 
 def test_pca9685_stops_answering_i2c_fault_then_recovery(ros, sim, driver):
