@@ -164,6 +164,24 @@ TEST_F(Moves, PreemptionByAnotherMoveZeroesAndRestarts) {
   EXPECT_LT(fake::count(0), 0);
 }
 
+// A move preempted by one in the same direction carries on from the wheels'
+// current speed: no drop to zero PWM, no ramp from standstill.
+TEST_F(Moves, PreemptionInTheSameDirectionContinuesAtSpeed) {
+  reply("FWD,150,20000\n");
+  run(1000);
+  int16_t before[4];
+  for (int w = 0; w < 4; ++w) before[w] = fake::state.pwm[w];
+  EXPECT_EQ(reply("FWD,150,3000\n").back(), "OK");
+  fake::run_ms(20);
+  for (int w = 0; w < 4; ++w) {
+    EXPECT_GT(before[w], 80);
+    EXPECT_GE(fake::state.pwm[w], before[w] - 30) << "wheel " << w;
+  }
+  Lines log = run_move();
+  EXPECT_EQ(log.back(), "DONE");
+  EXPECT_LE(std::abs(progress({0, 1, 2, 3}) - 3000), 34);
+}
+
 TEST_F(Moves, StallReportsTheWheelAndItsPosition) {
   reply("FWD,100,20000\n");
   run(1000);

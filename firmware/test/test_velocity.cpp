@@ -106,25 +106,31 @@ TEST_F(Velocity, FirstVelTakesTheOdomBaselineWithoutResettingEncoders) {
   EXPECT_EQ(reply("READ\n"), Lines({"5000", "0", "0", "-5000"}));
 }
 
-TEST_F(Velocity, VelTakingOverAMoveIsBumpless) {
-  // Wheels weaker than the (default) calibration: the move's PID integral
-  // carries ~30 PWM the feed-forward does not know about. A restart from the
-  // feed-forward alone would drop the PWM by that much.
+TEST_F(Velocity, VelTakingOverAMoveStartsFreshWithoutASpike) {
+  // The reference: on the first VEL the PID takes the current encoder values
+  // (no stale delta, no PWM spike) and zeroes its integrators. With wheels
+  // weaker than the (default) calibration the move's integral carried ~30 PWM
+  // the feed-forward does not know about: the first VEL period drops by that
+  // much, never jumps up, and the PID is back on speed within half a second.
   for (int w = 0; w < 4; ++w) fake::state.motor[w].max_fwd = 120;
   ASSERT_EQ(reply("FWD,150,30000\n").back(), "OK");
   run(1500); // cruising at 150/255 of 150 ticks/period = 88 ticks/period
   int16_t before[4];
   for (int w = 0; w < 4; ++w) before[w] = fake::state.pwm[w];
-  // 88 ticks/period = 256 mm/s: the same speed, so the PWM must not jump.
+  // 88 ticks/period = 256 mm/s: the same speed.
   EXPECT_EQ(reply("VEL,256,0,0\n"), Lines({"DONE", "OK"}));
   fake::run_ms(20);
   for (int w = 0; w < 4; ++w) {
     EXPECT_GT(before[w], 100);
-    EXPECT_LE(std::abs(fake::state.pwm[w] - before[w]), 8) << "wheel " << w;
+    EXPECT_LE(fake::state.pwm[w], before[w] + 8) << "wheel " << w << ": PWM spike";
+    EXPECT_GE(fake::state.pwm[w], before[w] - 40) << "wheel " << w << ": feed-forward lost";
   }
   Lines odom = drive("VEL,256,0,0\n", 500);
-  ASSERT_FALSE(odom.empty());
-  for (const std::string &l : odom) EXPECT_NEAR(odom_fields(l)[0], 256, 12) << l;
+  ASSERT_GE(odom.size(), 8u);
+  for (const std::string &l : odom) EXPECT_NEAR(odom_fields(l)[0], 256, 40) << l; // a dip
+  for (size_t i = odom.size() - 4; i < odom.size(); ++i) {
+    EXPECT_NEAR(odom_fields(odom[i])[0], 256, 12) << odom[i]; // back on speed
+  }
 }
 
 TEST_F(Velocity, ValuesAreClampedAndSaturationKeepsTheDirection) {

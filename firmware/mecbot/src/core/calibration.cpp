@@ -12,7 +12,9 @@ const int32_t kDzMotionTicks = 4;
 const uint8_t kDzRestTicks = 25;
 // Speed sessions (in control periods): spin up, measure, rest (robot stops).
 const uint8_t kSpinUpTicks = uint8_t(1000000UL / CONTROL_PERIOD_US);
-const uint8_t kMeasureTicks = uint8_t(2000000UL / CONTROL_PERIOD_US);
+// 3 s of measurement per session: with the dead-zone scan and the rests the
+// whole calibration takes about 38 s (the reference: "~40 sec").
+const uint8_t kMeasureTicks = uint8_t(3000000UL / CONTROL_PERIOD_US);
 const uint8_t kRestTicks = uint8_t(1000000UL / CONTROL_PERIOD_US);
 
 enum Phase : uint8_t { PHASE_DEADZONE, PHASE_FORWARD, PHASE_REVERSE };

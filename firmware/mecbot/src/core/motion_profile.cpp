@@ -27,7 +27,7 @@ float minf(float a, float b) { return a < b ? a : b; }
 
 } // namespace
 
-void MoveProfile::start(uint8_t speed, int32_t target, float top_rate) {
+void MoveProfile::start(uint8_t speed, int32_t target, float top_rate, float initial_rate) {
   target_ = target < 0 ? -target : target;
   cruise_ = top_rate * float(speed) / 255.0f;
   if (cruise_ < 0) cruise_ = 0;
@@ -35,7 +35,7 @@ void MoveProfile::start(uint8_t speed, int32_t target, float top_rate) {
   crawl_ = minf(kCrawlRate, cruise_);
   // Coasting distance after the brake at crawl rate, rounded.
   stop_margin_ = int32_t(crawl_ * kLagPeriods + 0.5f);
-  current_ = 0;
+  current_ = initial_rate > 0 ? minf(initial_rate, cruise_) : 0;
 }
 
 float MoveProfile::rate(int32_t progress) {

@@ -11,8 +11,10 @@
 class MoveProfile {
 public:
   // speed: 20..255 (already clamped); target: |ticks| > 0; top_rate: the
-  // slowest driven wheel's max rate (ticks/period at PWM 255).
-  void start(uint8_t speed, int32_t target, float top_rate);
+  // slowest driven wheel's max rate (ticks/period at PWM 255); initial_rate:
+  // how fast the driven wheels already turn in the move's direction (a move
+  // preempting another continues from there instead of ramping from zero).
+  void start(uint8_t speed, int32_t target, float top_rate, float initial_rate = 0);
   // progress: mean |ticks| of the driven wheels since the move started.
   // Returns the rate to command for the next period; 0 once done().
   float rate(int32_t progress);

@@ -25,6 +25,12 @@ void Pid::start(float measurement, float current_output) {
   seeded_ = true;
 }
 
+void Pid::reset(float measurement) {
+  last_measurement_ = measurement;
+  integral_ = 0;
+  seeded_ = false;
+}
+
 float Pid::update(float setpoint, float measurement, float feedforward) {
   if (seeded_) {
     // current_output already contains the feedforward of the rate the wheel

@@ -17,6 +17,9 @@ public:
   // One control period. `feedforward` (from calibration) is added to P+I+D;
   // the integral is clamped so feedforward + P + I stays within the limits.
   float update(float setpoint, float measurement, float feedforward);
+  // Fresh start: no integral, derivative history at `measurement`; the next
+  // output is feedforward + P (what the first VEL and every move need).
+  void reset(float measurement);
   float integral() const { return integral_; }
 
 private:

@@ -118,9 +118,9 @@ void drive_pid(uint8_t wheel, float rate) {
   const float measured = float(robot.last_rate[wheel]);
   const float ff = feedforward(wheel, rate);
   if (robot.fresh_pid & (1u << wheel)) {
-    // From rest: no integral history, the output starts at the feed-forward
-    // (seeding the integral with ff as well doubled it: short moves overshot).
-    pid[wheel].start(measured, 0.0f);
+    // A new move or the first VEL: integral zeroed, derivative history taken
+    // from the current rate (no stale delta), so the output is ff + P.
+    pid[wheel].reset(measured);
     robot.fresh_pid &= uint8_t(~(1u << wheel));
   }
   const float out = pid[wheel].update(rate, measured, ff);
@@ -128,15 +128,20 @@ void drive_pid(uint8_t wheel, float rate) {
   write_motor(wheel, int16_t(out < 0 ? out - 0.5f : out + 0.5f), true);
 }
 
-// From rest the PIDs start clean on their first update; otherwise (VEL taking
-// over a running move) they continue from the current rate and PWM: bumpless.
-void start_pids(bool from_rest) {
-  robot.fresh_pid = from_rest ? 0x0F : 0;
-  if (from_rest) return;
-  for (uint8_t w = 0; w < 4; ++w) pid[w].start(float(robot.last_rate[w]), float(robot.pwm[w]));
-}
-
 void start_move(const Command &command, uint32_t now) {
+  // How fast the wheels already turn the new move's way (preemption): mean of
+  // the driven wheels' last rates in their new directions.
+  const uint8_t direction = command.kind;
+  const int8_t turn_sign = command.arg[1] < 0 ? -1 : 1;
+  float initial_rate = 0;
+  uint8_t driven = 0;
+  for (uint8_t w = 0; w < 4; ++w) {
+    const int8_t sign = int8_t(direction_sign(direction, w) * turn_sign);
+    if (sign == 0) continue;
+    initial_rate += float(sign * robot.last_rate[w]);
+    ++driven;
+  }
+  if (driven > 0) initial_rate /= float(driven);
   port_zero_encoders();
   for (uint8_t w = 0; w < 4; ++w) {
     robot.prev_counts[w] = 0;
@@ -152,8 +157,8 @@ void start_move(const Command &command, uint32_t now) {
   reply_end();
 
   MoveData &move = robot.mode.move;
-  move.direction = command.kind;
-  move.turn_sign = command.arg[1] < 0 ? -1 : 1;
+  move.direction = direction;
+  move.turn_sign = turn_sign;
   move.progress = 0;
   move.start_us = now;
   // Cruise is limited by the slowest driven wheel in its own direction.
@@ -168,8 +173,8 @@ void start_move(const Command &command, uint32_t now) {
     if (first || rate < top_rate) top_rate = rate;
     first = false;
   }
-  profile.start(uint8_t(command.arg[0]), magnitude(command.arg[1]), top_rate);
-  start_pids(true);
+  profile.start(uint8_t(command.arg[0]), magnitude(command.arg[1]), top_rate, initial_rate);
+  robot.fresh_pid = 0x0F;
   enter(STATE_MOVING, now);
   robot.slow_due_us = now + MOVING_REPORT_PERIOD_US;
   reply_line(FS("OK"));
@@ -254,11 +259,10 @@ void handle_velocity(const Command &command, uint32_t now) {
   VelocityData &vel = robot.mode.velocity;
   if (robot.state != STATE_VELOCITY) {
     if (robot.state == STATE_MOVING) reply_line(FS("DONE"));
-    // First VEL: taking over a move, the PIDs continue from the current wheel
-    // rates and PWM (counts are refreshed every tick, so there is no stale
-    // delta); from IDLE they start clean. The odometry baseline is the current
-    // count. No encoder reset.
-    start_pids(robot.state != STATE_MOVING);
+    // First VEL: the PIDs start fresh, integrals zeroed and derivative history
+    // from the current rates (no PWM spike), from IDLE and from a move alike;
+    // the odometry baseline is the current count. No encoder reset.
+    robot.fresh_pid = 0x0F;
     port_read_encoders(vel.odom_base);
     vel.odom_us = port_micros();
     for (uint8_t w = 0; w < 4; ++w) vel.still_ticks[w] = 0;
