@@ -9,6 +9,7 @@ and the pose arithmetic in :mod:`ros2_mecbot.odometry`.
 
 import dataclasses
 import math
+import sys
 import threading
 import time
 
@@ -34,17 +35,18 @@ try:  # tf2_msgs has no PyPI wheel; on a real Jazzy install it is there.
 except ImportError:  # pragma: no cover - depends on the installation
     TFMessage = None
 
-WHEEL_NAMES = ('FL', 'FR', 'RL', 'RR')
 DEFAULT_JOINTS = ['front_left_wheel_joint', 'front_right_wheel_joint',
                   'rear_left_wheel_joint', 'rear_right_wheel_joint']
 UNUSED_AXIS_COVARIANCE = 1e6
 DEFAULT_COVARIANCE = [1e-3, 1e-3, UNUSED_AXIS_COVARIANCE, UNUSED_AXIS_COVARIANCE,
                       UNUSED_AXIS_COVARIANCE, 1e-2]
-ODOM_FILL_PERIOD_S = 0.05   # publish the held pose at 20 Hz when no fresh sample came
+ODOM_FILL_PERIOD_S = proto.ODOM_PERIOD_S  # held pose at the ODOM rate when none streams
 DEADMAN_CHECK_PERIOD_S = 0.02  # deadman resolution, independent of the VEL re-send rate
 # VELs closer together than the firmware's 20 ms control period change nothing on the
 # robot; a faster cmd_vel stream is coalesced to this pace so the link never backs up.
-MIN_VEL_INTERVAL_S = 0.02
+MIN_VEL_INTERVAL_S = proto.CONTROL_PERIOD_S
+# The keep-alive period must leave slack under the firmware's 200 ms watchdog.
+MIN_VEL_RATE_HZ = 1.0 / (proto.WATCHDOG_S - 0.05)
 STOP_REPLY_TIMEOUT_S = 1.0
 SHUTDOWN_STOP_TIMEOUT_S = 0.5
 
@@ -66,7 +68,7 @@ def _descriptor(description, floating=None, integer=None, read_only=False):
 PARAMETERS = (
     # name, default, descriptor
     ('port', '/dev/ttyACM0', _descriptor('serial device of the robot', read_only=True)),
-    ('baud', 115200, _descriptor('serial baud rate', integer=(1200, 2000000), read_only=True)),
+    ('baud', proto.BAUD, _descriptor('serial baud rate', integer=(1200, 2000000), read_only=True)),
     ('reconnect_interval', 0.5, _descriptor('s between attempts to reopen the port',
                                             floating=(0.05, 10.0), read_only=True)),
     ('cmd_vel_stamped', False, _descriptor('subscribe TwistStamped instead of Twist',
@@ -74,10 +76,11 @@ PARAMETERS = (
     ('cmd_vel_timeout', 0.5, _descriptor('s without cmd_vel before the driver sends STOP',
                                          floating=(0.05, 5.0))),
     ('vel_rate', 10.0, _descriptor('Hz at which VEL is re-sent while commands flow '
-                                   '(firmware watchdog: 200 ms)', floating=(5.0, 50.0),
+                                   '(firmware watchdog: 200 ms)',
+                                   floating=(round(MIN_VEL_RATE_HZ, 2), 50.0),
                                    read_only=True)),
-    ('max_wheel_speed', 0.436, _descriptor('m/s top wheel speed; commands are scaled to it',
-                                           floating=(0.01, 1.0))),
+    ('max_wheel_speed', proto.MAX_WHEEL_SPEED_M_S,
+     _descriptor('m/s top wheel speed; commands are scaled to it', floating=(0.01, 1.0))),
     ('odom_source', 'odom', _descriptor("'odom': firmware ODOM lines; 'encoders': ENC ticks",
                                         read_only=True)),
     ('odom_frame', 'odom', _descriptor('frame id of the odometry', read_only=True)),
@@ -94,6 +97,10 @@ PARAMETERS = (
     ('calibrate_timeout', 90.0, _descriptor('s the calibrate service waits for the firmware',
                                             floating=(10.0, 600.0))),
 )
+
+
+def _valid_covariance(values):
+    return len(values) == 6 and all(math.isfinite(v) and v >= 0 for v in values)
 
 
 def _covariance(diagonal):
@@ -115,6 +122,9 @@ class _ReplyWaiter:
         self.event = threading.Event()
         self.matched = None
 
+    def give_up(self):
+        self.event.set()  # matched stays None: no reply will come
+
     def offer(self, event):
         if not self.event.is_set() and self.predicate(event):
             self.matched = event
@@ -132,6 +142,12 @@ class MecbotDriver(Node):
         p = self._param
         self._validate_static(p)
         self._lock = threading.Lock()
+        # Held across "decide, then write" so a VEL decided before a STOP can never
+        # reach the wire after it (stop service, deadman, shutdown). Order: _wire_lock
+        # first, then _lock.
+        self._wire_lock = threading.Lock()
+        self._publish_lock = threading.Lock()  # odom stamps stay in order
+        self._closing = False
         self._waiters = []
         self._cmd = None            # latest command in wire units, or None
         self._cmd_time = 0.0        # monotonic time of its arrival
@@ -222,16 +238,15 @@ class MecbotDriver(Node):
         if len(p('wheel_joint_names')) != 4:
             raise ValueError('wheel_joint_names needs four names (FL, FR, RL, RR)')
         for name in ('pose_covariance_diagonal', 'twist_covariance_diagonal'):
-            if len(p(name)) != 6 or any(v < 0 for v in p(name)):
-                raise ValueError('%s needs six non-negative values' % name)
+            if not _valid_covariance(p(name)):
+                raise ValueError('%s needs six finite non-negative values' % name)
 
     def _on_set_parameters(self, params):
         for param in params:
             if param.name.endswith('covariance_diagonal'):
-                values = list(param.value or [])
-                if len(values) != 6 or any(v < 0 for v in values):
+                if not _valid_covariance(list(param.value or [])):
                     return SetParametersResult(
-                        successful=False, reason='%s needs six non-negative values'
+                        successful=False, reason='%s needs six finite non-negative values'
                         % param.name)
             if param.type_ == Parameter.Type.DOUBLE and not math.isfinite(param.value):
                 return SetParametersResult(successful=False,
@@ -251,8 +266,10 @@ class MecbotDriver(Node):
             self.get_logger().warning('rejected cmd_vel (%s): stopping' % err,
                                       throttle_duration_sec=1.0)
             with self._lock:
+                moving = self._cmd is not None or self._driving
                 self._cmd = None
-            self._send_stop()
+            if moving:  # a flood of bad commands gets one STOP, not one per message
+                self._send_stop()
             return
         with self._lock:
             quiet = now - max(self._cmd_time, self._hold_since) > self._param('cmd_vel_timeout')
@@ -262,21 +279,15 @@ class MecbotDriver(Node):
             elif self._hold and quiet:
                 # A fresh command after a quiet spell: the operator has taken over again.
                 self._release_hold('cmd_vel was quiet before this command')
-        self._drive(wire)
+        self._drive()
 
     def _on_vel_timer(self):
         if not self._check_deadman():
-            with self._lock:
-                cmd = self._cmd
-            if cmd is not None:
-                self._drive(cmd)
+            self._drive()
 
     def _on_deadman_timer(self):
-        if not self._check_deadman():
-            with self._lock:
-                cmd = self._cmd if self._vel_deferred else None
-            if cmd is not None:
-                self._drive(cmd)
+        if not self._check_deadman() and self._vel_deferred:
+            self._drive()
 
     def _check_deadman(self):
         """Send STOP once when cmd_vel has been quiet too long; True if it expired."""
@@ -295,10 +306,15 @@ class MecbotDriver(Node):
             self._send_stop()
         return True
 
-    def _drive(self, wire):
-        """Send one VEL unless something forbids driving now."""
+    def _drive(self):
+        """Send the newest command as VEL unless something forbids driving now."""
+        with self._wire_lock:
+            self._drive_locked()
+
+    def _drive_locked(self):
         with self._lock:
-            if self._hold or self._calibrating:
+            wire = self._cmd
+            if wire is None or self._hold or self._calibrating or self._closing:
                 return
             now = time.monotonic()
             if now - self._last_vel_time < MIN_VEL_INTERVAL_S:
@@ -317,9 +333,10 @@ class MecbotDriver(Node):
         self._link.send_latest_velocity(proto.vel(*wire))
 
     def _send_stop(self):
-        with self._lock:
-            self._driving = False
-        return self._link.send(proto.stop())
+        with self._wire_lock:
+            with self._lock:
+                self._driving = False
+            return self._link.send(proto.stop())
 
     def _release_hold(self, why):
         self.get_logger().info('driving allowed again (%s)' % why)
@@ -328,13 +345,14 @@ class MecbotDriver(Node):
     # ---- firmware events (reader thread) -------------------------------------
 
     def _on_event(self, event):
-        handler = self._EVENT_HANDLERS.get(type(event))
-        if handler is not None:
-            handler(self, event)
+        # Waiters first: a service waiting for DONE must see it even if a handler fails.
         with self._lock:
             waiters = list(self._waiters)
         for waiter in waiters:
             waiter.offer(event)
+        handler = self._EVENT_HANDLERS.get(type(event))
+        if handler is not None and not self._closing:
+            handler(self, event)
 
     def _on_odom_event(self, event):
         now = time.monotonic()
@@ -409,6 +427,7 @@ class MecbotDriver(Node):
 
     def _on_calib_loaded(self, event):
         with self._lock:
+            self._calibration.pop('defaults', None)
             self._calibration[event.kind] = dict(event.values)
 
     def _on_calib_defaults(self, _event):
@@ -424,6 +443,10 @@ class MecbotDriver(Node):
         with self._lock:
             self._calibration[event.direction] = dict(event.values)
         self._on_calib_progress(event)
+
+    def _on_test_started(self, _event):
+        with self._lock:
+            self._fw_state = FW_TESTING
 
     def _on_calib_dead_zone(self, event):
         with self._lock:
@@ -449,6 +472,8 @@ class MecbotDriver(Node):
         proto.CalibResult: _on_calib_result,
         proto.CalibSaved: _on_calib_progress,
         proto.CalibAborted: _on_calib_progress,
+        proto.TmotorAck: _on_test_started,
+        proto.TencStarted: _on_test_started,
     }
 
     def _on_link_state(self, state):
@@ -460,6 +485,11 @@ class MecbotDriver(Node):
             self._link_state = state
             if state == 'disconnected':
                 self._fw_state = FW_UNKNOWN
+                waiters = list(self._waiters)
+            else:
+                waiters = []
+        for waiter in waiters:  # a service waiting for a reply learns at once
+            waiter.give_up()
 
     # ---- publishing ------------------------------------------------------------
 
@@ -468,6 +498,13 @@ class MecbotDriver(Node):
         return source.pose, source.twist
 
     def _publish_odom(self):
+        # Called from the reader thread (ODOM/ENC) and the fill timer: one at a time,
+        # so the stamps on /odom and /tf never go backwards.
+        with self._publish_lock:
+            if not self._closing:
+                self._publish_odom_locked()
+
+    def _publish_odom_locked(self):
         with self._lock:
             pose, twist = self._current_pose_and_twist()
             self._stats['odom_msgs'] += 1
@@ -529,7 +566,7 @@ class MecbotDriver(Node):
                 'firmware state': self._fw_state,
                 'last firmware error': self._last_error,
                 'driving held': self._hold or '',
-                'calibration': str(self._calibration) or 'unknown',
+                'calibration': str(self._calibration) if self._calibration else 'unknown',
                 'ODOM rate (Hz, 5 s)': '%.1f' % odom_rate,
             }
             counters = dict(self._stats)
@@ -555,28 +592,41 @@ class MecbotDriver(Node):
 
     # ---- services ----------------------------------------------------------
 
-    def _request(self, line, predicate, timeout):
-        """Send a line and wait for the first event matching predicate (or None)."""
+    def _send_and_watch(self, line, predicate):
+        """Register a waiter for the reply, then send the line; None if not sent."""
         waiter = _ReplyWaiter(predicate)
         with self._lock:
             self._waiters.append(waiter)
+        if self._link.send(line):
+            return waiter
+        with self._lock:
+            self._waiters.remove(waiter)
+        return None
+
+    def _await(self, waiter, timeout):
+        """Wait for a waiter's event (or the link dropping); return it or None."""
+        if waiter is None:
+            return None
         try:
-            if not self._link.send(line):
-                return None
             waiter.event.wait(timeout)
             return waiter.matched
         finally:
             with self._lock:
                 self._waiters.remove(waiter)
 
+    def _request(self, line, predicate, timeout):
+        """Send a line and wait for the first event matching predicate (or None)."""
+        return self._await(self._send_and_watch(line, predicate), timeout)
+
     def _on_stop(self, _request, response):
-        with self._lock:
-            self._cmd = None
-            self._driving = False
-            self._hold = 'stop service called'
-            self._hold_since = time.monotonic()
-        reply = self._request(proto.stop(), lambda e: isinstance(e, proto.Done),
-                              STOP_REPLY_TIMEOUT_S)
+        with self._wire_lock:
+            with self._lock:
+                self._cmd = None
+                self._driving = False
+                self._hold = 'stop service called'
+                self._hold_since = time.monotonic()
+            waiter = self._send_and_watch(proto.stop(), lambda e: isinstance(e, proto.Done))
+        reply = self._await(waiter, STOP_REPLY_TIMEOUT_S)
         response.success = reply is not None
         response.message = ('robot stopped; cmd_vel is ignored until it is zero or quiet'
                             if reply is not None else
@@ -601,7 +651,7 @@ class MecbotDriver(Node):
             self._cmd = None
         try:
             self._send_stop()  # CALIB starts only from IDLE
-            self.get_logger().info('calibration started (about 40 s, the wheels will turn)')
+            self.get_logger().info('calibration started (about 38 s, the wheels will turn)')
             finished = (proto.CalibAborted, proto.Busy, proto.CalibSaved, proto.Ready)
             reply = self._request(
                 proto.calib(),
@@ -613,6 +663,8 @@ class MecbotDriver(Node):
                 with self._lock:
                     values = {k: self._calibration.get(k) for k in ('dz', 'fwd', 'rev')}
                 response.message = 'calibration saved: %s' % values
+            elif reply is None and self._link_state != 'connected':
+                response.message = 'serial link %s: no calibration result' % self._link_state
             elif reply is None:
                 response.message = 'calibration did not finish in time'
             elif isinstance(reply, proto.FirmwareError):
@@ -633,13 +685,15 @@ class MecbotDriver(Node):
         Waits (briefly) for the firmware's DONE so the STOP surely left the
         port before it is closed.
         """
-        with self._lock:
-            self._cmd = None
-            self._hold = 'shutting down'
-        try:
+        with self._wire_lock:
+            with self._lock:
+                self._cmd = None
+                self._closing = True  # no more VEL, no more publishing
+            waiter = None
             if self._link.is_connected:
-                self._request(proto.stop(), lambda e: isinstance(e, proto.Done),
-                              SHUTDOWN_STOP_TIMEOUT_S)
+                waiter = self._send_and_watch(proto.stop(), lambda e: isinstance(e, proto.Done))
+        try:
+            self._await(waiter, SHUTDOWN_STOP_TIMEOUT_S)
         finally:
             self._link.close()
 
@@ -648,16 +702,21 @@ def main(args=None):
     """Entry point of `ros2 run mecbot driver`."""
     rclpy.init(args=args)
     node = None
+    executor = MultiThreadedExecutor(num_threads=4)
     try:
         node = MecbotDriver()
-        executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C / SIGTERM: rclpy's handler shut the context down
+    except ValueError as err:  # an invalid parameter: say which, exit non-zero
+        rclpy.logging.get_logger('mecbot_driver').fatal(str(err))
+        sys.exit(2)
     finally:
         if node is not None:
             node.shutdown()  # STOP first, before anything else is torn down
+        executor.shutdown()
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
 

@@ -48,6 +48,8 @@ ODOM_PERIOD_S = 0.050
 """Period of the firmware's ODOM and 20 Hz ENC lines."""
 WATCHDOG_S = 0.200
 """The firmware stops when no valid VEL arrived for this long."""
+CONTROL_PERIOD_S = 0.020
+"""The firmware's control tick (PID, watchdog check); faster VELs change nothing."""
 
 INT32_MIN = -(2 ** 31)
 INT32_MAX = 2 ** 31 - 1

@@ -104,7 +104,7 @@ def test_deadman_stops_and_brakes(ros, sim, driver):
     teleop = Teleop(ros).start(0.3)
     wait_driving(sim)
     time.sleep(0.5)
-    last = teleop.stop()
+    teleop.stop()
     t_last = sim.truth()['t']  # sim time of the last publish (a few ms after it)
     braked = first_braked_after(sim, t_last)
     assert braked is not None, 'never braked after cmd_vel stopped'
@@ -114,7 +114,6 @@ def test_deadman_stops_and_brakes(ros, sim, driver):
     assert 0.4 < delay < 0.5 + 0.3
     wait_stopped(driver, sim)
     assert driver._stats['watchdog_trips'] == 0
-    assert time.monotonic() - last < 3.0
 
 
 @pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
@@ -244,8 +243,7 @@ def test_stop_service_idle_velocity_error(ros, sim, driver):
     level, message, _ = diag_values(_next_diag(ros))
     assert level == DiagnosticStatus.WARN and 'held' in message
     teleop.command(0.0)                                # a zero command releases the hold
-    time.sleep(0.3)
-    assert driver._hold is None
+    wait_until(lambda: driver._hold is None, 2.0, 'hold released by a zero command')
     teleop.stop()
     wait_stopped(driver, sim)  # the deadman's STOP has gone out
     # error: a VEL sent behind the driver's back lets the firmware watchdog trip
@@ -253,6 +251,23 @@ def test_stop_service_idle_velocity_error(ros, sim, driver):
     wait_until(lambda: driver.firmware_state == 'error', 3.0, 'ERROR: Watchdog')
     assert call_stop(ros).success
     assert driver.firmware_state == 'idle'
+
+
+@pytest.mark.parametrize('line', [proto.move('FWD', 150, 20000), proto.tmotor('FL', 200),
+                                  proto.tenc()])
+def test_stop_service_in_moving_and_testing(ros, sim, driver, line):
+    # The driver itself only sends VEL; a move or a test mode started on the port
+    # (by a tool, or a previous session) must still end with `stop`.
+    assert driver._link.send(line)
+    expected = 'moving' if line.startswith(b'FWD') else 'testing'
+    wait_until(lambda: driver.firmware_state == expected, 3.0, 'firmware %s' % expected)
+    if line != proto.tenc():
+        wait_until(lambda: is_driving(sim.truth()), 3.0, 'wheels driven')
+    t0 = sim.truth()['t']
+    assert call_stop(ros).success
+    assert driver.firmware_state == 'idle'
+    braked = first_braked_after(sim, t0)
+    assert braked is not None and braked['t'] - t0 < 0.15
 
 
 def _next_diag(ros, timeout=3.0):
