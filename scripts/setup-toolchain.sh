@@ -7,7 +7,7 @@ packages=(
   simavr libsimavr-dev libelf-dev             # the simulated robot
   g++ make libgtest-dev                       # host unit tests of the firmware core
   clang libclang-rt-14-dev                    # libFuzzer target of the parser
-  python3-venv                                # the ROS venv
+  python3-venv python3-dev                     # the ROS venv; Python.h for the tf2_msgs build
 )
 missing=()
 for p in "${packages[@]}"; do
