@@ -25,14 +25,18 @@ import sys
 import tempfile
 import time
 
-SECTIONS = ('latency', 'keepalive', 'cost', 'odometry', 'firmware')
+SECTIONS = ('latency', 'keepalive', 'cost', 'odometry', 'firmware', 'moves')
 DEFAULT_DOMAIN_ID = '197'
 
 # Why a figure can miss its target and what would close it, by section. The
 # measured numbers are in the generated sentence before each of these.
 EXPLANATIONS = {
     'latency': (
-        'The driver writes VEL inside its /cmd_vel callback, so the latency is the '
+        'The driver writes VEL inside its /cmd_vel callback unless a VEL left less '
+        'than 20 ms before (the firmware control period: faster VELs change nothing '
+        'on the robot, and pacing keeps the link from backing up); such a command '
+        'waits for the 50 Hz timer, which by design adds up to 20-40 ms at 50 and '
+        '200 Hz input. Otherwise the latency is the '
         'DDS hop (publisher process -> driver process), the rclpy executor waking '
         'its callback thread and the Python work of converting and writing; a p99 '
         'above target comes from scheduling delays of those Python threads on a '
@@ -52,9 +56,9 @@ EXPLANATIONS = {
         'integrate) and, for each ODOM/ENC line, an rclpy publish of odom or '
         'joint_states (message construction, serialisation, DDS), plus the executor '
         'waking for the 20 Hz fill timer, the 10 Hz VEL timer, the cmd_vel callback '
-        'and diagnostics. Candidates to close it (not measured here): publish odom '
-        'only from ODOM (the fill timer also publishes when a line is late, compare '
-        'the /odom rate with the 20 Hz ODOM rate above), drop /tf when not needed, '
+        'and diagnostics. Candidates to close it (not measured here): fewer '
+        'messages per line (/odom, /tf and joint_states each cost a publish), '
+        'drop /tf when not needed, '
         'try a SingleThreadedExecutor, or move the node to C++ (rclcpp), where the '
         'per-message overhead is much smaller.'),
     'odometry': (
@@ -65,6 +69,12 @@ EXPLANATIONS = {
         'its period). The encoder source avoids both by integrating tick differences '
         "with the firmware's t_us. Closing it: use odom_source:=encoders, or send "
         'ODOM as tick sums (no rounding), or at a finer unit (0.1 mm/s).'),
+    'moves': (
+        'A move brakes when its progress plus the coasting distance at the crawl rate '
+        'reaches the target; a wheel that still runs faster than the profile planned '
+        '(short moves, a robot heavier than the 50 ms lag the profile assumes) coasts '
+        'further. Closing it: calibrate (CALIB) so the feed-forward matches the '
+        'motors, or estimate the coasting distance from the measured wheel rate.'),
     'firmware': (
         'Encoder interrupt share is edges per second x cycles per edge / 16 MHz; '
         'closing it needs fewer cycles per edge (a naked, table-driven ISR in '
@@ -110,6 +120,19 @@ def _run_section(name, workdir, quick):
         if quick:
             return bench_odometry.run_odometry(workdir, scale=0.08, walk_s=2.0, settle=0.5)
         return bench_odometry.run_odometry(workdir)
+    if name == 'moves':
+        from . import bench_moves
+        lines = []
+        if quick:
+            rows = bench_moves.run(lines, speeds=(100,), targets=(860,), directions=('FWD',),
+                                   workdir=workdir / 'moves')
+        else:
+            rows = bench_moves.run(lines, workdir=workdir / 'moves')
+        misses = ['%s,%d,%d stopped %+.1f ticks from its target (tolerance 34 at speed <= 150)'
+                  % (r['direction'], r['speed'], r['target'], r['error_ticks'])
+                  for r in rows if r['speed'] <= 150 and abs(r['error_ticks']) > 34]
+        return {'title': 'Position moves: stopping accuracy on the simulated robot',
+                'lines': lines[2:], 'misses': misses}  # lines[0] is the module's own title
     if name == 'firmware':
         return bench_cost.run_firmware(workdir, seconds=2.0 if quick else 15.0,
                                        ramp=1.0 if quick else 2.0)

@@ -20,9 +20,10 @@ import time
 
 import serial
 
+from . import protocol as proto
 from .simulator import SimulatedRobot
 
-TICKS_PER_MM = 17.19
+TICKS_PER_MM = proto.TICKS_PER_METER / 1000.0
 K_MM = 200.0                  # half wheelbase + half track
 TOLERANCE_TICKS = 34          # 2 mm: the stopping target at speed <= 150
 SPEEDS = (50, 100, 150, 200, 255)
@@ -37,7 +38,7 @@ class LineReader:
 
     def __init__(self, port):
         """Open the port (this resets the simulated MCU)."""
-        self.serial = serial.Serial(port, 115200, timeout=0.005)
+        self.serial = serial.Serial(port, proto.BAUD, timeout=0.005)
         self._buffer = b''
 
     def send(self, line):
