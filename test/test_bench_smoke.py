@@ -17,6 +17,7 @@ SECTION_TITLES = {
     'cost': 'Driver cost at full telemetry',
     'odometry': 'Odometry accuracy against ground truth',
     'firmware': 'Firmware on the simulated chip at full speed',
+    'moves': 'Position moves: stopping accuracy on the simulated robot',
 }
 
 
