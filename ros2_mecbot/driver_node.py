@@ -152,7 +152,7 @@ class MecbotDriver(Node):
         self._cmd = None            # latest command in wire units, or None
         self._cmd_time = 0.0        # monotonic time of its arrival
         self._driving = False       # VEL sent since the last STOP
-        self._last_vel_time = -1.0  # monotonic time of the last VEL handed to the link
+        self._last_vel_time = -1.0  # monotonic time of the last new command sent as VEL
         self._vel_deferred = False  # a newer command waits for MIN_VEL_INTERVAL_S
         self._hold = None           # reason the driver refuses to drive, or None
         self._hold_since = 0.0      # monotonic time the hold began
@@ -283,7 +283,7 @@ class MecbotDriver(Node):
 
     def _on_vel_timer(self):
         if not self._check_deadman():
-            self._drive()
+            self._drive(keepalive=True)
 
     def _on_deadman_timer(self):
         if not self._check_deadman() and self._vel_deferred:
@@ -306,22 +306,28 @@ class MecbotDriver(Node):
             self._send_stop()
         return True
 
-    def _drive(self):
-        """Send the newest command as VEL unless something forbids driving now."""
-        with self._wire_lock:
-            self._drive_locked()
+    def _drive(self, keepalive=False):
+        """Send the newest command as VEL unless something forbids driving now.
 
-    def _drive_locked(self):
+        New commands are paced to MIN_VEL_INTERVAL_S among themselves (a flood is
+        coalesced, the newest kept); the keep-alive re-send neither waits for nor
+        starts that interval, so a new command right after it goes out at once.
+        """
+        with self._wire_lock:
+            self._drive_locked(keepalive)
+
+    def _drive_locked(self, keepalive):
         with self._lock:
             wire = self._cmd
             if wire is None or self._hold or self._calibrating or self._closing:
                 return
-            now = time.monotonic()
-            if now - self._last_vel_time < MIN_VEL_INTERVAL_S:
-                self._vel_deferred = True  # the 50 Hz timer sends the newest one
-                return
-            self._vel_deferred = False
-            self._last_vel_time = now
+            if not keepalive:
+                now = time.monotonic()
+                if now - self._last_vel_time < MIN_VEL_INTERVAL_S:
+                    self._vel_deferred = True  # the 50 Hz timer sends the newest one
+                    return
+                self._vel_deferred = False
+                self._last_vel_time = now
             recover = self._fw_state == FW_ERROR
             self._driving = True
         if recover:

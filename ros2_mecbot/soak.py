@@ -31,7 +31,6 @@ import argparse
 import datetime
 import os
 import pathlib
-import platform
 import random
 import re
 import shlex
@@ -43,6 +42,7 @@ import time
 
 import psutil
 
+from .bench_common import machine_info
 from .simulator import REPO, SimulatedRobot
 
 SECTION = '## Soak'
@@ -266,16 +266,8 @@ def _probe_latency(ros, sim, speed=0.15, timeout=1.0):
 
 
 def _machine():
-    model = platform.processor() or 'unknown'
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    model = line.split(':', 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return '%d x %s' % (os.cpu_count() or 0, model)
+    info = machine_info()
+    return '%d x %s' % (info['nproc'] or 0, info['cpu'])
 
 
 def _git_commit():

@@ -13,13 +13,6 @@ LineParser parser;
 uint32_t control_due_us;
 uint32_t telemetry_due_us;
 
-void print_loaded(const FlashStr *label, const uint16_t values[4]) {
-  int32_t wide[4];
-  for (uint8_t i = 0; i < 4; ++i) wide[i] = values[i];
-  reply_text(label);
-  reply_wheel_values(wide, true);
-  reply_end();
-}
 
 // Advances a periodic deadline; after a long stall it restarts from `now`
 // instead of replaying every missed period.
@@ -34,11 +27,11 @@ void app_init() {
   parser = LineParser();
   Calibration &cal = robot_calibration();
   if (settings_load(cal) == SETTINGS_LOADED) {
-    print_loaded(FS("CALIB,loaded,fwd"), cal.max_fwd);
-    print_loaded(FS("CALIB,loaded,rev"), cal.max_rev);
+    reply_calib_values(FS("CALIB,loaded,fwd"), cal.max_fwd);
+    reply_calib_values(FS("CALIB,loaded,rev"), cal.max_rev);
     uint16_t dead_zone[4];
     for (uint8_t i = 0; i < 4; ++i) dead_zone[i] = cal.dead_zone[i];
-    print_loaded(FS("CALIB,loaded,dz"), dead_zone);
+    reply_calib_values(FS("CALIB,loaded,dz"), dead_zone);
   } else {
     reply_line(FS("CALIB,defaults"));
   }

@@ -37,13 +37,6 @@ uint16_t median3(uint16_t a, uint16_t b, uint16_t c) {
   return a > b ? a : b;
 }
 
-void print_values_line(const FlashStr *label, const uint16_t values[4]) {
-  int32_t wide[4];
-  for (uint8_t i = 0; i < 4; ++i) wide[i] = values[i];
-  reply_text(label);
-  reply_wheel_values(wide, true);
-  reply_end();
-}
 
 void begin_deadzone_motor(CalibrationRun &run, const int32_t counts[4]) {
   run.stage = STAGE_SCAN;
@@ -141,7 +134,7 @@ bool session_tick(CalibrationRun &run, const int32_t counts[4], Calibration &liv
       if (scaled > 0xFFFF) scaled = 0xFFFF;
       max_rate[w] = uint16_t(scaled == 0 ? 1 : scaled); // never 0: it divides the feed-forward
     }
-    print_values_line(forward ? FS("CALIB,fwd,done") : FS("CALIB,rev,done"), max_rate);
+    reply_calib_values(forward ? FS("CALIB,fwd,done") : FS("CALIB,rev,done"), max_rate);
     if (forward) {
       reply_line(FS("CALIB,phase:reverse"));
       run.phase = PHASE_REVERSE;

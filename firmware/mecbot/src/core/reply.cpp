@@ -60,3 +60,11 @@ void reply_enc(const int32_t counts[4], uint32_t t_us) {
   reply_uint(t_us);
   reply_end();
 }
+
+void reply_calib_values(const FlashStr *label, const uint16_t values[4]) {
+  int32_t wide[4];
+  for (uint8_t i = 0; i < 4; ++i) wide[i] = values[i];
+  reply_text(label);
+  reply_wheel_values(wide, true);
+  reply_end();
+}

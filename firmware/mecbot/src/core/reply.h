@@ -18,6 +18,9 @@ void reply_wheel(uint8_t wheel);        // "FL", "FR", "RL", "RR"
 // ",FL:n,RL:n,RR:n,FR:n" (the order the CALIB lines use).
 void reply_wheel_values(const int32_t values[4], bool calib_order);
 
+// "<label>,FL:n,RL:n,RR:n,FR:n\r\n": the CALIB lines carrying per-wheel values.
+void reply_calib_values(const FlashStr *label, const uint16_t values[4]);
+
 // "ENC,FL:n,FR:n,RL:n,RR:n,t_us:n\r\n"
 void reply_enc(const int32_t counts[4], uint32_t t_us);
 
