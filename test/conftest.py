@@ -96,6 +96,28 @@ def ros():
     harness.close()
 
 
+@pytest.fixture()
+def ros_node(request, monkeypatch):
+    """Provide an rclpy node (and its executor as node.test_executor) in its own context.
+
+    The environment (ROS domain, localhost discovery) is the module's
+    DOMAIN_ID's, restored after the test.
+    """
+    import rclpy
+    from ros2_mecbot.bag_io import isolated_ros_env
+    for key, value in isolated_ros_env(request.module.DOMAIN_ID).items():
+        monkeypatch.setenv(key, value)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('%s_node' % request.module.__name__, context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    node.test_executor = executor
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
 @pytest.fixture
 def driver(ros, sim):
     """Yield the driver node on the simulated robot's link, spinning in the harness."""

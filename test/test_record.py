@@ -10,8 +10,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
-import pytest
-import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -23,21 +21,6 @@ from ros2_mecbot.bag_io import stop_recorder
 
 DOMAIN_ID = os.getpid() % 200 + 21
 ODOM_HASH = jazzy_typestore().hash_rihs01('nav_msgs/msg/Odometry')
-
-
-@pytest.fixture()
-def ros_node():
-    """Provide an rclpy node (and executor) in the test's private ROS domain."""
-    os.environ.update(isolated_ros_env(DOMAIN_ID))
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('record_test_publisher', context=context)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    node.test_executor = executor
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
 
 
 def spin_for(node, seconds):

@@ -10,7 +10,6 @@ import time
 
 from geometry_msgs.msg import Twist, TwistStamped
 import pytest
-import rclpy
 
 from ros2_mecbot.bag_io import isolated_ros_env
 from ros2_mecbot.teleop import apply_key, fill_twist, MOVE_BINDINGS, STOP
@@ -92,21 +91,6 @@ class TeleopOnPty:
             self.proc.wait()
         os.close(self.slave)
         os.close(self.master)
-
-
-@pytest.fixture()
-def ros_node():
-    """Provide an rclpy node in the test's private ROS domain."""
-    os.environ.update(isolated_ros_env(DOMAIN_ID))
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('teleop_test_listener', context=context)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    node.test_executor = executor
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
 
 
 def spin_until(node, predicate, timeout=10.0):
