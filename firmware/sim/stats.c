@@ -113,14 +113,21 @@ static uint64_t total_edges(sim_t *s)
 	return e;
 }
 
+// Cycles (never 0, it divides), simulated and wall seconds since the stats began.
+static void stats_span(sim_t *s, double *cycles, double *secs, double *wall)
+{
+	*cycles = (double)(sim_cycle(s) - s->stats.start_cycle);
+	*secs = *cycles / s->freq;
+	*wall = wall_now() - s->wall_start;
+	if (*cycles <= 0)
+		*cycles = 1;
+}
+
 int stats_json(sim_t *s, char *buf, int len)
 {
 	stats_t *st = &s->stats;
-	double cycles = (double)(sim_cycle(s) - st->start_cycle);
-	double secs = cycles / s->freq;
-	double wall = wall_now() - s->wall_start;
-	if (cycles <= 0)
-		cycles = 1;
+	double cycles, secs, wall;
+	stats_span(s, &cycles, &secs, &wall);
 	int n = 0;
 	uint64_t enc_cycles = 0, isr_total = 0;
 	n += snprintf(buf + n, len - n, "{\"sim_seconds\": %.3f, \"wall_seconds\": %.3f, "
@@ -187,11 +194,8 @@ int stats_json(sim_t *s, char *buf, int len)
 void stats_print(sim_t *s, FILE *f)
 {
 	stats_t *st = &s->stats;
-	double cycles = (double)(sim_cycle(s) - st->start_cycle);
-	double secs = cycles / s->freq;
-	double wall = wall_now() - s->wall_start;
-	if (cycles <= 0)
-		cycles = 1;
+	double cycles, secs, wall;
+	stats_span(s, &cycles, &secs, &wall);
 	fprintf(f, "mecbot-sim stats: %.2f s simulated in %.2f s wall (x%.2f)\n", secs, wall,
 	        wall > 0 ? secs / wall : 0.0);
 	uint64_t enc = 0;
