@@ -295,7 +295,7 @@ class CommandArbiter:
             self._check_deadman(now, writes)
             if not can_write:
                 self._fail_queue()
-                return writes, self._next_deadline()
+                return writes, self._next_deadline(can_drive=False)
             while self._queue:
                 write = self._queue.popleft()
                 if write.kind is WriteKind.STOP:
@@ -307,7 +307,7 @@ class CommandArbiter:
                 self._once_velocity = None
             if can_drive:
                 self._add_velocity(now, writes)
-            return writes, self._next_deadline()
+            return writes, self._next_deadline(can_drive)
 
     def finish(self, write: Write, written_at: float | None) -> None:
         """Tell the arbiter how a write from :meth:`poll` went (its time, or None)."""
@@ -376,11 +376,14 @@ class CommandArbiter:
             self._command_new = False
         self._driving = True
 
-    def _next_deadline(self) -> float | None:
+    def _next_deadline(self, can_drive: bool) -> float | None:
         if self._command is None:
             return None
         deadlines = [self._command_time + self._cmd_vel_timeout - _EPS_S]
-        if not (self._hold or self._suspended):
+        # Without a link only the deadman is due: an overdue keep-alive would be a
+        # deadline in the past, and the writer would spin on it until the link is back
+        # (the link wakes the writer when it is).
+        if can_drive and not (self._hold or self._suspended):
             deadlines.append(self._last_vel_time + self._keepalive_s)
             if self._command_new:
                 deadlines.append(self._last_new_vel_time + self.pacing_s)

@@ -102,6 +102,7 @@ class LinkStats:
     callback_errors: int = 0
     write_errors: int = 0
     write_timeouts: int = 0
+    writer_wakeups: int = 0  # passes of the writer loop: a few per write, never a spin
     velocity_coalesced: int = 0
     velocity_superseded: int = 0
     deadman_stops: int = 0
@@ -311,6 +312,7 @@ class SerialLink:
     def _write_once(self) -> bool:
         """Write what is due, or wait for the next deadline; False once closed."""
         arbiter = self.arbiter
+        self._stats.writer_wakeups += 1
         with arbiter.condition:
             closing = self._closing.is_set()
             writes, wake_at = arbiter.poll(can_write=self._port_usable(),

@@ -238,6 +238,27 @@ def test_disconnected_queued_lines_fail_and_deadman_still_runs(rig):
     assert arbiter.command is None  # a stale command is not resumed on reconnect
 
 
+def test_no_link_with_commands_flowing_never_asks_for_a_past_deadline(rig):
+    # Teleop keeps publishing while the port is unplugged: the writer must sleep
+    # until the deadman deadline, not spin on an overdue keep-alive (it did: 100 %
+    # of a core for as long as the link was down).
+    arbiter, wire, clock = rig
+    arbiter.command_velocity((100, 0, 0))
+    wire.poll()
+    for can_write in (False, True):  # port closed; port open but no DONE yet
+        wire.can_write, wire.can_drive = can_write, False
+        for _ in range(20):
+            clock.t += 0.1
+            arbiter.command_velocity((100, 0, 0))
+            wake_at = wire.poll()
+            assert wake_at is not None and wake_at > clock.t
+            assert wake_at == pytest.approx(clock.t + 0.5, abs=1e-3)  # the deadman's
+    wire.can_write = wire.can_drive = True
+    sent = len(wire.vels())
+    wire.poll()
+    assert len(wire.vels()) == sent + 1  # back on the link: the held command at once
+
+
 def test_velocity_once_is_coalesced_and_superseded(rig):
     arbiter, wire, clock = rig
     for vx in range(1, 5):

@@ -187,6 +187,25 @@ def test_starts_without_port_and_connects_later(port_path):
             peer.unplug()
 
 
+def test_writer_sleeps_while_unplugged_with_commands_flowing(port_path):
+    # Teleop publishing at 10 Hz into a driver whose port is gone: each command
+    # wakes the writer once or twice, it must not spin on the overdue keep-alive.
+    rec = Recorder()
+    link = make_link(port_path, rec)
+    try:
+        link.start()
+        assert wait_for(lambda: rec.states == ['disconnected'])
+        before = link.stats.writer_wakeups
+        for _ in range(10):
+            link.arbiter.command_velocity((100, 0, 0))
+            time.sleep(0.1)
+        wakeups = link.stats.writer_wakeups - before
+        assert wakeups <= 40, wakeups  # 10 commands + the deadman, with room to spare
+        assert link.stats.writes == 0
+    finally:
+        link.close()
+
+
 def test_callback_exceptions_do_not_kill_reader(port_path):
     peer = PtyPeer(port_path)
     seen = []
