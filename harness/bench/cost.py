@@ -59,10 +59,14 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
                            ['--ros-args', '-r', '__ns:=/bench_minimal'],
                            log_path=str(workdir / 'minimal-node.log'))
     ros = RosClient('bench_cost')
-    diags, odoms = [], []
+    diags, odoms, minimal_odoms = [], [], []
     ros.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    # Both nodes' /odom has one subscriber: a publish that is delivered costs more
+    # than one nobody reads, so the yardstick must be read too.
     ros.node.create_subscription(Odometry, '/bench_cost/odom',
                                  lambda m: odoms.append(time.monotonic()), 10)
+    ros.node.create_subscription(Odometry, '/bench_minimal/odom',
+                                 lambda m: minimal_odoms.append(time.monotonic()), 10)
     pub = ros.node.create_publisher(Twist, '/bench_cost/cmd_vel', 10)
     minimal_pub = ros.node.create_publisher(Twist, '/bench_minimal/cmd_vel', 10)
     msg = Twist()
@@ -85,7 +89,7 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
             drive(1.5)
         lines0, reads0, st0 = _diag_lines(diags), _diag_lines(diags, 'reads'), sim.stats()
         c0, m0, w0 = cpu_seconds(driver.pid), cpu_seconds(minimal.pid), time.monotonic()
-        odom0 = len(odoms)
+        odom0, minimal_odom0 = len(odoms), len(minimal_odoms)
         drive(seconds)
         c1, m1, w1 = cpu_seconds(driver.pid), cpu_seconds(minimal.pid), time.monotonic()
         st1 = sim.stats()
@@ -94,6 +98,7 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
         time.sleep(1.1)  # one more diagnostics message covers the window's end
         lines1, reads1 = _diag_lines(diags), _diag_lines(diags, 'reads')
         odom_n = len(odoms) - odom0
+        minimal_odom_n = len(minimal_odoms) - minimal_odom0
     finally:
         driver.stop()
         minimal.stop()
@@ -122,7 +127,8 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
             ['CPU per processed line (all driver work / lines)', '%s us' % fmt(per_line_us, 0)],
             ['firmware -> host bytes/s (sim UART)', fmt(tx / sim_s, 0)],
             ['host -> firmware bytes/s (VEL, sim UART)', fmt(rx / sim_s, 0)],
-            ['/odom messages received per s', fmt(odom_n / wall, 1)],
+            ['/odom messages received per s (minimal node: same subscriber)',
+             '%s (%s)' % (fmt(odom_n / wall, 1), fmt(minimal_odom_n / wall, 1))],
             ['simulated time / wall time (simulator at %s)'
              % ('SCHED_FIFO 1' if sim_realtime else 'normal priority'),
              fmt(sim_s / wall, 2)]]
@@ -137,7 +143,8 @@ def run_cost(workdir, seconds=60.0, warmup=5.0):
     text += ['', 'The same window, beside a minimal rclpy node (`harness/bench/minimal_node.py`:'
              ' SingleThreadedExecutor, /odom + /tf + /joint_states from one 20 Hz timer, '
              '/diagnostics at 1 Hz with %d key/values, a cmd_vel subscription at 10 Hz) '
-             'that publishes the same topics at the same rates and does nothing else. '
+             'that publishes the same topics at the same rates and does nothing else; this '
+             'benchmark subscribes to the /odom of both. '
              'Target: driver <= %.1fx the minimal node.' % (40, CPU_RATIO_TARGET), '']
     text += table(['process', 'CPU % of one core', 'RSS MiB', 'CPU ratio'], [
         ['driver (serial link, parsing, odometry, publishing)', '%.2f' % share,
