@@ -36,12 +36,14 @@ import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException, ShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 import rclpy.task
 from rclpy.time import Time
+from rclpy.type_description_service import START_TYPE_DESCRIPTION_SERVICE_PARAM
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -220,6 +222,71 @@ class _OdomMessages:
         return self.joints
 
 
+class CommandPath:
+    """The /cmd_vel subscription on a hidden helper node with its own executor thread.
+
+    The driver node's executor rebuilds, in Python, a wait set of every service,
+    parameter service, the move action and their QoS event handlers on each
+    wake-up, and a diagnostics or service callback holds it for milliseconds: a
+    command arriving then would wait behind it. Here the wait set is one
+    subscription, and the callback only hands the command to the arbiter.
+
+    The topic is resolved by the driver node, so its remappings (global or
+    ``mecbot_driver:``-prefixed) apply. The helper takes no command-line
+    arguments (a ``__node:=`` rename must not give two nodes one name), no
+    parameters and no /rosout (the callback logs through the driver node); its
+    name starts with ``_``, so ``ros2 node list`` hides it unless ``-a``.
+    """
+
+    def __init__(self, driver, msg_type, callback):
+        """Subscribe to the driver's resolved cmd_vel and start spinning at once."""
+        self.topic = driver.resolve_topic_name('cmd_vel')
+        self.node = Node('_%s_cmd_vel' % driver.get_name(), namespace=driver.get_namespace(),
+                         context=driver.context, use_global_arguments=False,
+                         enable_rosout=False, start_parameter_services=False,
+                         parameter_overrides=[
+                             Parameter(START_TYPE_DESCRIPTION_SERVICE_PARAM, value=False)])
+        self._callback = callback
+        self._logger = driver.get_logger()
+        self.callback_errors = 0
+        # Depth 1: only the newest command matters; a burst must not queue up.
+        self.node.create_subscription(msg_type, self.topic, self._on_message, 1)
+        self._executor = SingleThreadedExecutor(context=driver.context)
+        self._executor.add_node(self.node)
+        self._closed = False
+        self.thread = threading.Thread(target=self._spin, name='mecbot-cmd-vel', daemon=True)
+        self.thread.start()
+
+    def _on_message(self, msg):
+        try:
+            self._callback(msg)
+        except Exception as error:  # a bug must not end the thread: later commands count
+            self.callback_errors += 1
+            self._logger.error('cmd_vel callback raised %r' % (error,),
+                               throttle_duration_sec=1.0)
+
+    @property
+    def alive(self):
+        """True while the thread takes commands."""
+        return self.thread.is_alive()
+
+    def _spin(self):
+        try:
+            self._executor.spin()
+        except (ExternalShutdownException, ShutdownException):
+            pass  # the context or the executor went away: nothing more to take
+
+    def close(self):
+        """Take no more commands: stop the executor, end the thread, destroy the node."""
+        if self._closed:
+            return
+        self._closed = True
+        self._executor.shutdown(timeout_sec=1.0)
+        if self.thread is not threading.current_thread():
+            self.thread.join(1.0)
+        self.node.destroy_node()
+
+
 class MecbotDriver(Node):
     """Bridge between ROS topics/services and the mecbot firmware.
 
@@ -278,8 +345,7 @@ class MecbotDriver(Node):
         self._msgs = _OdomMessages(cfg, self._tf_pub is not None)
 
         cmd_type = TwistStamped if self._param('cmd_vel_stamped') else Twist
-        # Depth 1: only the newest command matters; a burst must not queue up.
-        self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, 1)
+        self.command_path = CommandPath(self, cmd_type, self._on_cmd_vel)
         # Reentrant: rclpy keeps a callback group busy for as long as an async callback
         # awaits; in the default (exclusive) group a 38 s calibration would hold off
         # cmd_vel, the timers and a second call (which must be refused at once).
@@ -776,6 +842,13 @@ class MecbotDriver(Node):
 
     # ---- shutdown -------------------------------------------------------------
 
+    def destroy_node(self):
+        """Destroy the cmd_vel helper node too (shutdown() is not implied)."""
+        command_path = getattr(self, 'command_path', None)  # None: __init__ failed early
+        if command_path is not None:
+            command_path.close()
+        return super().destroy_node()
+
     def shutdown(self):
         """Stop the robot, then stop publishing and logging, then close the port.
 
@@ -785,6 +858,7 @@ class MecbotDriver(Node):
         """
         if self._closing:
             return
+        self.command_path.close()  # first: no cmd_vel may drive again after the STOP
         reply = self.replies.expect_stop_reply(SHUTDOWN_STOP_TIMEOUT_S)
         written = self.arbiter.stop()
         answered = None
@@ -878,8 +952,8 @@ def main(args=None):
     spinner.start()
     try:
         while not stop_requested.wait(0.5):
-            if not spinner.is_alive():
-                break  # the executor died (it logged why)
+            if not spinner.is_alive() or not node.command_path.alive:
+                break  # an executor died (it logged why)
     finally:
         node.shutdown()           # STOP first, then no more publishing/logging
         executor.shutdown(timeout_sec=1.0)

@@ -169,20 +169,25 @@ class MoveActionServer:
     def take_over(self, twist):
         """Let a nonzero cmd_vel end the running goal and drive; True if it did.
 
-        Called first by the driver's cmd_vel callback (one subscription for both).
+        Called first by the driver's cmd_vel callback (one subscription for both),
+        on the cmd_vel thread: the lock makes the check and the take-over one step
+        against a goal starting or ending on the executor thread.
         """
         values = (twist.linear.x, twist.linear.y, twist.angular.z)
-        run = self._active
-        if run is None or run.taken_over or not any(values):
-            return False  # zeros never end a move
+        if self._active is None or not any(values):
+            return False  # no move (the common case: no lock), or zeros: never end one
         if not all(math.isfinite(v) for v in values) or self._node.arbiter.hold:
             return False  # the driver's own cmd_vel handling refuses these
         max_wheel_speed = self._node.get_parameter('max_wheel_speed').value
         wire = proto.twist_to_wire(*values, max_wheel_speed=max_wheel_speed)
-        run.taken_over = True
+        with self._lock:
+            run = self._active
+            if run is None or run.taken_over:
+                return False
+            run.taken_over = True
+            self._node.arbiter.resume()
+            self._node.arbiter.command_velocity(wire)  # VEL ends the move (DONE), then drives
         self._node.get_logger().info('cmd_vel during a move: it takes over, the goal ends')
-        self._node.arbiter.resume()
-        self._node.arbiter.command_velocity(wire)  # VEL ends the move (DONE), then drives
         return True
 
     async def _execute(self, goal_handle):
