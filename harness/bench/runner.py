@@ -47,10 +47,10 @@ EXPLANATIONS = {
         'has stored it and notified the thread, unless a new command went out less than '
         '20 ms before (pacing to the firmware control period by a deadline, not a timer '
         'phase); "beyond pacing" removes that designed wait. What is left is the DDS hop '
-        '(publisher process -> driver process), the executor thread running the callback '
-        'and the hand-over to the writer, which needs the Python GIL (the callback '
-        'pauses 0.3 ms so the woken writer takes it), then the pty. All driver threads '
-        "and the benchmark's publisher and pty reader (its own process) run at "
+        '(publisher process -> driver process), the cmd_vel thread running the callback on '
+        'its own small executor and the hand-over to the writer, which needs the Python '
+        'GIL (the callback pauses 0.3 ms so the woken writer takes it), then the pty. '
+        "All driver threads and the benchmark's publisher and pty reader (its own process) run at "
         'SCHED_FIFO. A bare rclpy subscriber on this machine measured p50 0.92 / p99 '
         '2.15 ms for the DDS hop and its callback alone, so most of the tail is rclpy '
         'and DDS, not the driver. The wire floor is about 1 ms. Closing it: the '
@@ -67,9 +67,10 @@ EXPLANATIONS = {
         'odometry) and, for each ODOM/ENC line, rclpy publishes of odom, tf and '
         'joint_states (serialisation, DDS); the minimal node pays only the publishing '
         'and its timers. The driver also has 11 services and an action server, each '
-        "with its DDS endpoints and a place in every executor wake-up's wait set. The "
-        "minimal node's own share varied from 3.4 to 4.4 % of a core between runs on "
-        'this machine, so one run puts the ratio anywhere in about 1.3-1.6x. Closing '
+        "with its DDS endpoints and a place in every main-executor wake-up's wait set "
+        "(cmd_vel has its own executor thread). The minimal node's own share varied from "
+        '2.4 to 4.4 % of a core between runs on this machine, so one run puts the ratio '
+        'anywhere in about 1.1-1.6x. Closing '
         'the rest: fewer messages per line, or a C++ (rclcpp) node, where per-message '
         'overhead is much smaller.'),
     'executors': (
