@@ -170,8 +170,15 @@ class FirmwareSession:
         return found
 
     def banner(self, timeout=5.0):
-        """Wait for the boot banner; return its lines up to 'Robot initialized'."""
-        return self.lines_until('Robot initialized', timeout)
+        """Wait for the boot banner; return its lines from 'RESET,<cause>' to 'Robot initialized'.
+
+        Lines before the boot's first line (RESET) were sent before the reset: an
+        ENC of wheels still coasting can reach the host between a skip() and the
+        reset taking effect. Without a RESET line all lines are returned.
+        """
+        lines = self.lines_until('Robot initialized', timeout)
+        starts = [i for i, text in enumerate(lines) if text.startswith('RESET,')]
+        return lines[starts[-1]:] if starts else lines
 
     def read_counts(self, timeout=3.0):
         """Send READ and return the four counts (FL, FR, RL, RR) that answer it."""

@@ -25,6 +25,45 @@ import time
 import tty
 
 
+class Responder:
+    """The protocol half of the peer: STOP -> DONE and, when asked, the first VEL -> OK."""
+
+    def __init__(self, answer_stop=True, answer_first_vel=False):
+        """Choose what to answer."""
+        self.answer_stop = answer_stop
+        self.answer_first_vel = answer_first_vel
+        self.stops = 0
+        self._velocity = False
+
+    def reply_to(self, line):
+        """Return the bytes to send back for one received line (b'' for nothing)."""
+        if line == b'STOP':
+            self.stops += 1
+            self._velocity = False
+            return b'DONE\r\n' if self.answer_stop else b''
+        if line.startswith(b'VEL,') and self.answer_first_vel and not self._velocity:
+            self._velocity = True
+            return b'OK\r\n'
+        return b''
+
+
+def read_lines(master, pending, timeout):
+    """Wait up to timeout (None: forever) and read; return (lines, rest, raw bytes or None).
+
+    None: nothing could be read (no input in time, or no host has the slave open).
+    """
+    ready, _, _ = select.select([master], [], [], timeout)
+    if not ready:
+        return [], pending, None
+    try:
+        data = os.read(master, 65536)
+    except OSError:  # no host has the slave open right now
+        time.sleep(0.01)
+        return [], pending, None
+    *lines, rest = (pending + data).split(b'\n')
+    return [line.rstrip(b'\r') for line in lines], rest, data
+
+
 class PtyPeer:
     """A pty whose slave end a host opens as its serial port."""
 
@@ -39,12 +78,10 @@ class PtyPeer:
                 os.remove(link_path)
             os.symlink(os.ttyname(self.slave), link_path)
         self.path = link_path or os.ttyname(self.slave)
-        self.answer_stop = answer_stop
-        self.answer_first_vel = answer_first_vel
+        self.responder = Responder(answer_stop, answer_first_vel)
         self.lines = []
         self.raw = bytearray()
-        self.stops = 0
-        self._velocity = False
+        self._child_stops = 0  # STOPs the child process saw (own_process)
         self._closed = False
         self._closing = threading.Event()
         self._child = None
@@ -73,7 +110,21 @@ class PtyPeer:
             self.raw += line + b'\n'
             self.lines.append((float(stamp), line, int(reads)))
             if line == b'STOP':
-                self.stops += 1
+                self._child_stops += 1
+
+    @property
+    def answer_stop(self):
+        """Whether STOP is answered with DONE (settable while running, in-process only)."""
+        return self.responder.answer_stop
+
+    @answer_stop.setter
+    def answer_stop(self, value):
+        self.responder.answer_stop = value
+
+    @property
+    def stops(self):
+        """Return how many STOP lines were read."""
+        return self._child_stops if self._child is not None else self.responder.stops
 
     @property
     def received(self):
@@ -84,34 +135,15 @@ class PtyPeer:
         pending = b''
         reads = 0
         while not self._closing.is_set():
-            ready, _, _ = select.select([self.master], [], [], 0.02)
-            if not ready:
-                continue
-            try:
-                data = os.read(self.master, 65536)
-            except OSError:  # no host has the slave open right now
-                time.sleep(0.01)
+            lines, pending, data = read_lines(self.master, pending, 0.02)
+            if data is None:
                 continue
             now = time.monotonic()
             reads += 1
             self.raw += data
-            pending += data
-            while b'\n' in pending:
-                line, pending = pending.split(b'\n', 1)
-                line = line.rstrip(b'\r')
+            for line in lines:
                 self.lines.append((now, line, reads))
-                self._answer(line)
-
-    def _answer(self, line):
-        if line == b'STOP':
-            if self._child is None:
-                self.stops += 1
-            self._velocity = False
-            if self.answer_stop:
-                self.write('DONE')
-        elif line.startswith(b'VEL,') and self.answer_first_vel and not self._velocity:
-            self._velocity = True
-            self.write('OK')
+                self.write_raw(self.responder.reply_to(line))
 
     def write(self, *lines):
         """Send text lines to the host, each ended with CR LF as the firmware does."""
@@ -119,7 +151,8 @@ class PtyPeer:
 
     def write_raw(self, data):
         """Send raw bytes to the host."""
-        os.write(self.master, data)
+        if data:
+            os.write(self.master, data)
 
     def vel_lines(self, since=0.0, until=math.inf):
         """Return [(time, (vx, vy, wz), nbytes, read number)] of VEL lines read in the window."""
@@ -162,28 +195,20 @@ class PtyPeer:
 
 def _serve(master, answer_stop, answer_first_vel):
     """Child process of own_process: read, stamp, answer; one record per line on stdout."""
-    peer = PtyPeer.__new__(PtyPeer)  # the reading and answering half only
-    peer.master, peer._child = master, None
-    peer.answer_stop, peer.answer_first_vel = answer_stop, answer_first_vel
-    peer._velocity = False
-    peer.stops = 0
+    responder = Responder(answer_stop, answer_first_vel)
     out = sys.stdout.buffer
     pending = b''
     reads = 0
     while True:
-        select.select([master], [], [])
-        try:
-            data = os.read(master, 65536)
-        except OSError:  # no host has the slave open right now
-            time.sleep(0.01)
+        lines, pending, data = read_lines(master, pending, None)
+        if data is None:
             continue
         now = time.monotonic()
         reads += 1
-        pending += data
-        while b'\n' in pending:
-            line, pending = pending.split(b'\n', 1)
-            line = line.rstrip(b'\r')
-            peer._answer(line)
+        for line in lines:
+            reply = responder.reply_to(line)
+            if reply:
+                os.write(master, reply)
             out.write(b'%.9f %d %s\n' % (now, reads, line.hex().encode() or b'-'))
         out.flush()
 
