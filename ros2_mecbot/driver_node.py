@@ -344,8 +344,6 @@ class MecbotDriver(Node):
                 self._tf_pub = self.create_publisher(TFMessage, '/tf', 100)
         self._msgs = _OdomMessages(cfg, self._tf_pub is not None)
 
-        cmd_type = TwistStamped if self._param('cmd_vel_stamped') else Twist
-        self.command_path = CommandPath(self, cmd_type, self._on_cmd_vel)
         # Reentrant: rclpy keeps a callback group busy for as long as an async callback
         # awaits; in the default (exclusive) group a 38 s calibration would hold off
         # cmd_vel, the timers and a second call (which must be refused at once).
@@ -368,6 +366,10 @@ class MecbotDriver(Node):
         self._twist_covariance_factor = 1.0
         self.move_server = move_action.attach(self)
         self.wiring_check, self.wheel_health = bringup_services.attach(self, self.move_server)
+        # After what its callback uses (the arbiter, the move action); before the link,
+        # so a command that comes early is simply held until the firmware answers.
+        cmd_type = TwistStamped if self._param('cmd_vel_stamped') else Twist
+        self.command_path = CommandPath(self, cmd_type, self._on_cmd_vel)
 
         self.link = self._link = SerialLink(
             cfg.port, baud=cfg.baud, arbiter=self.arbiter,

@@ -68,3 +68,35 @@ def test_timing_parameters_apply_at_run_time_and_bad_sets_are_refused(ros):
     finally:
         node.shutdown()
         node.destroy_node()
+
+
+def test_cmd_vel_on_its_own_hidden_node_after_the_driver_remappings(ros):
+    import time
+    from geometry_msgs.msg import Twist
+    from rclpy.parameter import Parameter
+    from ros2_mecbot import protocol as proto
+    from ros2_mecbot.driver_node import MecbotDriver
+    node = MecbotDriver(context=ros.context, cli_args=['--ros-args', '-r', 'cmd_vel:=/teleop/cmd'],
+                        parameter_overrides=[Parameter('port', value='/nonexistent/ttyMECBOT')])
+    try:
+        path = node.command_path
+        assert path.topic == '/teleop/cmd'  # the driver node's remapping applies
+        assert path.node.get_name() == '_mecbot_driver_cmd_vel'  # hidden from `ros2 node list`
+        assert path.alive
+        pub = ros.node.create_publisher(Twist, '/teleop/cmd', 10)
+        msg = Twist()
+        msg.linear.x = 0.1
+        deadline = time.monotonic() + 10.0
+        while node.arbiter.command is None and time.monotonic() < deadline:
+            pub.publish(msg)
+            time.sleep(0.05)
+        assert node.arbiter.command == proto.twist_to_wire(0.1, 0.0, 0.0)
+        node.shutdown()
+        assert not path.alive and node.arbiter.command is None
+        for _ in range(5):  # after the shutdown's STOP no command may come back
+            pub.publish(msg)
+            time.sleep(0.05)
+        assert node.arbiter.command is None
+    finally:
+        node.shutdown()
+        node.destroy_node()
