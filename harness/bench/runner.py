@@ -60,7 +60,8 @@ EXPLANATIONS = {
         '(SCHED_FIFO where granted; the driver log and /diagnostics "writer thread" say '
         'which); a gap beyond the 100 ms period is that thread waiting for the Python '
         'GIL held by a preempted normal-priority thread of the driver, or running at '
-        'normal priority. Closing it: real-time priority granted to the driver (README), '
+        'normal priority (a freeze of the whole machine is subtracted: see the text '
+        'above the table). Closing it: real-time priority granted to the driver (README), '
         'vel_rate 20 Hz for more slack under the 200 ms watchdog, or the writer in C.'),
     'cost': (
         'Every line read costs Python work in the reader thread (decode, parse, '
