@@ -371,6 +371,7 @@ def run(minutes, seed=None, fault_interval=10.0, workdir=None, log=print, load=0
     samples = monitor.samples
     result = {
         'seed': seed, 'minutes': minutes, 'elapsed_s': elapsed,
+        'faults_on': fault_interval > 0,
         'commands_sent': ros.sent,
         'odom_received': ros.counter('odom lines'),
         'odom_expected': int(round(20.0 * ros.velocity_s)),
@@ -464,7 +465,8 @@ def markdown(result, command):
         ('anomalies', '; '.join(anomalies) if anomalies else 'none'),
     ]
     lines = [SECTION, '',
-             'Driver as a subprocess on the real-time simulated robot, random faults '
+             'Driver as a subprocess on the real-time simulated robot, %s '
+             % ('random faults' if r.get('faults_on', True) else 'no faults injected') +
              '(see `harness/soak.py` for exactly what each figure measures; the '
              'latency is publish -> all four simulated PCA9685 duties reversed, so it '
              'includes the 20 ms control tick and a 5 ms poll).', '',
