@@ -174,11 +174,16 @@ class FirmwareSession:
 
         Lines before the boot's first line (RESET) were sent before the reset: an
         ENC of wheels still coasting can reach the host between a skip() and the
-        reset taking effect. Without a RESET line all lines are returned.
+        reset taking effect, or be cut by it. Without a RESET line all lines are
+        returned.
         """
         lines = self.lines_until('Robot initialized', timeout)
-        starts = [i for i, text in enumerate(lines) if text.startswith('RESET,')]
-        return lines[starts[-1]:] if starts else lines
+        starts = [i for i, text in enumerate(lines) if 'RESET,' in text]
+        if not starts:
+            return lines
+        first = lines[starts[-1]]
+        # A reset while a line was being sent cuts it: 'ENC,FL:58,...RESET,other'.
+        return [first[first.index('RESET,'):]] + lines[starts[-1] + 1:]
 
     def read_counts(self, timeout=3.0):
         """Send READ and return the four counts (FL, FR, RL, RR) that answer it."""

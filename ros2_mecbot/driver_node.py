@@ -251,7 +251,9 @@ class CommandPath:
         self.callback_errors = 0
         # Depth 1: only the newest command matters; a burst must not queue up.
         self.node.create_subscription(msg_type, self.topic, self._on_message, 1)
-        self._executor = make_executor(context=driver.context)
+        # Always single-threaded (the executors bench varies the main executor only):
+        # a spinning variant here would be a second real-time thread at 100 %.
+        self._executor = SingleThreadedExecutor(context=driver.context)
         self._executor.add_node(self.node)
         self._closed = False
         self.thread = threading.Thread(target=self._spin, name='mecbot-cmd-vel', daemon=True)

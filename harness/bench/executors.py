@@ -86,8 +86,8 @@ def run_executors(workdir, seconds=20.0, warmup=4.0, exit_timeout=10.0):
         r = results[kind] = _measure(workdir, kind, seconds, warmup, exit_timeout)
         rows.append([LABELS[kind], fmt(r['driving']), fmt(r['idle']), fmt(r['rss'], 1),
                      'yes' if r['exited'] else 'no (killed)'])
-    lines = ['The driver with each executor (both of its executors: the main one and the '
-             "cmd_vel helper's), one after the other, on the simulated robot: "
+    lines = ['The driver with each executor (its main one; the cmd_vel helper always has a '
+             'SingleThreadedExecutor), one after the other, on the simulated robot: '
              'CPU %% of one core over %.0f s of VELOCITY at 10 Hz cmd_vel (ODOM and ENC at '
              '20 Hz), then over %.0f s idle; RSS at the end; whether SIGINT ended it within '
              '%.0f s. Figures from different moments of a shared machine: compare ratios.'
