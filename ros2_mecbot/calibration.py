@@ -50,12 +50,11 @@ FEEDBACK_PERIOD_S = 0.25
 STOP_TIMEOUT_S = 1.0
 """After a STOP (cancel, /stop, e-stop) CALIB,aborted is due at once; give up after this."""
 REST_TIMEOUT_S = 2.0
-"""Before CALIB the wheels must stand still (braking from top speed takes about 0.3 s)."""
-REST_POLL_S = 0.05
+"""Before CALIB the wheels must stand still: braking from top speed takes about 0.3 s, and
+at rest the firmware's first ENC after the DONE comes 1 s after it (protocol.md 9.3)."""
 BRAKE_SETTLE_S = 0.3
-"""...and CALIB waits at least that long after the STOP's DONE even when the last counts
-showed no motion: a body still sliding turns a braked wheel by less than a count per ENC
-period (a clean-clone run measured FL's dead zone as 0 once, its wheel still turning)."""
+"""...and the ENC that shows the rest must come at least that long after the DONE: a body
+still sliding turns a braked wheel by less than a count per ENC period at first."""
 
 # The firmware's timeline (protocol.md 10), seconds: progress is the share of it done.
 DEAD_ZONE_WHEEL_S = 2.3   # scan to a dead zone of about 45 (40 ms per PWM step) + 0.5 s rest
@@ -70,6 +69,35 @@ PHASE_DEAD_ZONE = Calibrate.Feedback.PHASE_DEAD_ZONE
 PHASE_FORWARD = Calibrate.Feedback.PHASE_FORWARD
 PHASE_REVERSE = Calibrate.Feedback.PHASE_REVERSE
 PHASE_CHECKING = Calibrate.Feedback.PHASE_CHECKING
+
+
+class RestAfterStop:
+    """A waiter's predicate: True at the first ENC that shows the wheels at rest after STOP.
+
+    Only lines read after the STOP's DONE count, so the rest is the firmware's after
+    the stop: the driver's last counts may predate it (a wheel spinning up under a
+    VEL the STOP cut short, with the last ENC the 1 Hz one from before, read as
+    rest, measured FL's dead zone as 0 once). After DONE the firmware sends ENC
+    while the counts change and then the first tick at rest (protocol.md 9.3); an ENC
+    whose counts equal the one before it is that rest. It must come at least
+    ``settle_s`` after the DONE.
+    """
+
+    def __init__(self, settle_s=BRAKE_SETTLE_S, clock=time.monotonic):
+        self._settle_s = settle_s
+        self._clock = clock
+        self._done_at = None  # when the STOP's DONE was read
+        self._last = None     # the counts of the last ENC, before the DONE too
+
+    def __call__(self, event, stop_reply=False):
+        if stop_reply and self._done_at is None:
+            self._done_at = self._clock()
+            return False
+        if not isinstance(event, proto.Enc):
+            return False
+        previous, self._last = self._last, event.counts
+        return (self._done_at is not None and previous == event.counts
+                and self._clock() - self._done_at >= self._settle_s)
 
 
 class CalibrationRun:
@@ -357,24 +385,26 @@ class CalibrationFeature:
     async def _brake(self, token):
         """STOP (CALIB starts only from IDLE) and wait for the wheels to rest; None or why not.
 
-        A wheel still coasting from cmd_vel would turn at PWM 0 in the dead-zone
-        scan, and its dead zone would be measured as 0.
+        A wheel still turning would turn at PWM 0 in the dead-zone scan, and its dead
+        zone would be measured as 0.
         """
         node = self._node
         answered = node.replies.expect_stop_reply(STOP_TIMEOUT_S)
-        token.stop()
-        if await node.ros_future(answered) is None:
-            if not token.active:
-                return token.end_reason
-            return 'no DONE to the STOP before CALIB (serial link %s)' % node.link_state
-        waited = 0.0
-        while (waited < BRAKE_SETTLE_S or not node.wheels_at_rest) and waited < REST_TIMEOUT_S:
-            await node.ros_future(node.replies.expect(lambda _e, _s: False, REST_POLL_S))
-            waited += REST_POLL_S
+        rest = node.replies.expect(RestAfterStop(), STOP_TIMEOUT_S + REST_TIMEOUT_S)
+        try:
+            token.stop()
+            if await node.ros_future(answered) is None:
+                if not token.active:
+                    return token.end_reason
+                return 'no DONE to the STOP before CALIB (serial link %s)' % node.link_state
+            at_rest = await node.ros_future(rest)
+        finally:
+            node.replies.give_up(rest)
         if not token.active:
             return token.end_reason
-        if not node.wheels_at_rest:
-            return 'the wheels still turn %.0f s after STOP: not calibrating' % REST_TIMEOUT_S
+        if at_rest is None:
+            return ('no ENC showed the wheels at rest %.0f s after STOP (serial link %s): '
+                    'not calibrating' % (REST_TIMEOUT_S, node.link_state))
         return None
 
     async def _follow(self, token, run, finished, written, goal_handle):

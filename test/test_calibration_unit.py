@@ -90,3 +90,38 @@ def test_abort_refusal_and_stall_end_the_run():
     run.on_event(proto.parse_line('CALIB,start,phase:deadzone'))
     assert not run.on_event(proto.parse_line('BUSY'))  # not CALIB's answer once it runs
     assert not run.on_event(proto.parse_line('ERROR: Unknown'))
+
+
+def enc(fl, t_us, others=0):
+    return proto.Enc(fl=fl, fr=others, rl=others, rr=others, t_us=t_us)
+
+
+def test_rest_is_judged_on_counts_read_after_the_stop_and_the_settle_time():
+    clock = Clock()
+    rest = calibration.RestAfterStop(settle_s=0.3, clock=clock)
+    # Idle counts from before the stop, twice the same: that rest predates the STOP.
+    assert not rest(enc(0, 1000000))
+    assert not rest(enc(0, 2000000))
+    assert not rest(proto.Done(), stop_reply=True)  # the STOP's DONE, at t = 0
+    # The wheel spun up under the VEL the STOP cut short, and brakes.
+    for i, fl in enumerate((40, 70, 85, 90)):
+        clock.t = 0.05 * (i + 1)
+        assert not rest(enc(fl, 2050000 + 50000 * i))
+    clock.t = 0.25
+    assert not rest(enc(90, 2250000)), 'at rest, but only 0.25 s after the DONE'
+    clock.t = 1.25
+    assert rest(enc(90, 3250000))  # the 1 Hz ENC: same counts, settle time past
+
+
+def test_rest_needs_the_stops_done_and_a_motion_after_a_rest_tick_starts_over():
+    clock = Clock()
+    rest = calibration.RestAfterStop(settle_s=0.3, clock=clock)
+    assert not rest(proto.Done())  # a DONE that is not the STOP's (a move's) counts not
+    clock.t = 1.0
+    assert not rest(enc(5, 1))
+    assert not rest(enc(5, 2)), 'no STOP reply seen yet'
+    assert not rest(proto.Done(), stop_reply=True)
+    clock.t = 1.4
+    assert not rest(enc(6, 3)), 'a count changed: still turning'
+    clock.t = 1.45
+    assert rest(enc(6, 4))
