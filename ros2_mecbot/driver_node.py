@@ -77,8 +77,6 @@ ODOM_FILL_PERIOD_S = proto.ODOM_PERIOD_S  # held pose at the ODOM rate when none
 # A held pose is published once no sample came for this long in IDLE or ERROR: at rest
 # (the last counts showed no motion) after one telemetry period and a half; otherwise
 # (a firmware without the 20 Hz ENC while the wheels turn) after the braking is over.
-HOLD_AT_REST_AFTER_S = 1.5 * proto.ODOM_PERIOD_S
-HOLD_UNKNOWN_AFTER_S = 0.2
 STOP_REPLY_TIMEOUT_S = 1.0
 SHUTDOWN_STOP_TIMEOUT_S = 0.5
 SHUTDOWN_GOALS_TIMEOUT_S = 2.0  # goals in flight end (aborted) within this after the STOP
@@ -457,12 +455,6 @@ class MecbotDriver(LifecycleNode):
         return self._reset_cause
 
     @property
-    def wheels_at_rest(self):
-        """Return True when the last encoder counts showed no wheel turning."""
-        with self._lock:
-            return self._odometry.at_rest
-
-    @property
     def link_problem(self):
         """Return why the link is not connected, in a user's words ('' if not known)."""
         link = getattr(self, 'link', None)
@@ -714,17 +706,14 @@ class MecbotDriver(LifecycleNode):
         # Reader thread, every ODOM_FILL_PERIOD_S while the port is open (no executor
         # timer: that was 20 of its 31 wake-ups a second). Samples stream at 20 Hz in
         # every state but IDLE and ERROR (there only while a wheel turns, and at 1 Hz).
-        # Once they stop, the robot rests: publish the held pose with zero twist at
+        # Once the counts showed the rest, publish the held pose with zero twist at
         # 20 Hz so consumers such as Nav2 always have a recent transform. A late
         # sample in a streaming state is not papered over: the gap stays visible; so
         # does a lost link. An ODOM whose ENC was lost goes out here.
         with self._lock:
             sample = self._odometry.flush(now)
-            quiet = now - self._odometry.last_measured
             if (sample is None and self._link_state == 'connected'
-                    and self.tracker.state in (FirmwareState.IDLE, FirmwareState.ERROR)
-                    and quiet > (HOLD_AT_REST_AFTER_S if self._odometry.at_rest
-                                 else HOLD_UNKNOWN_AFTER_S)):
+                    and self.tracker.state in (FirmwareState.IDLE, FirmwareState.ERROR)):
                 sample = self._odometry.hold(now)
         if sample is not None:
             self._publish_sample(sample)

@@ -647,16 +647,28 @@ def test_fusion_reset_pose_is_a_jump_and_counts_go_on():
     assert pose.y == pytest.approx(2.0 + moved * math.sin(0.5), abs=0.002)
 
 
-def test_fusion_hold_never_repeats_a_stale_twist():
-    fw = FakeFirmware(rest_stream=False)
+def test_fusion_holds_only_a_pose_the_counts_showed_at_rest():
+    fw = FakeFirmware()
     fw.run(0.2)
     fw.vel(0.3)
     fw.run(1.0)
     fusion, samples = run_fusion(fw, 'encoders')
-    assert samples[-1].twist.vx > 0.25
-    held = fusion.hold(samples[-1].stamp + 0.1)
-    assert held.twist == o.Twist2D() and held.pose == samples[-1].pose
-    assert held.kind == 'hold' and held.stamp > samples[-1].stamp
+    moving = samples[-1]
+    assert moving.twist.vx > 0.25
+    # The counts still moved: the next line is owed, however late. No guess.
+    for quiet in (0.1, 0.3, 2.0):
+        assert fusion.hold(moving.stamp + quiet) is None
+    # Those lines, late: their own stamps, not ones pushed past a hold.
+    fw.stop()
+    fw.run(1.5)
+    _, later = run_fusion(fw, fusion=fusion)
+    assert later[0].stamp > moving.stamp and later[0].twist.vx > 0.0  # braking
+    at_rest = later[-1]
+    assert at_rest.twist == o.Twist2D()
+    assert fusion.hold(at_rest.stamp + o.HOLD_AFTER_S / 2) is None
+    held = fusion.hold(at_rest.stamp + 0.1)
+    assert held.twist == o.Twist2D() and held.pose == at_rest.pose
+    assert held.kind == 'hold' and held.stamp > at_rest.stamp
 
 
 def test_fusion_unannounced_reset_rebaselines_from_zero():
