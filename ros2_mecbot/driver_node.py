@@ -74,9 +74,6 @@ except ImportError:  # pragma: no cover - depends on the installation
 
 GIL_HANDOFF_S = 0.0003  # the cmd_vel callback's pause after waking the writer
 ODOM_FILL_PERIOD_S = proto.ODOM_PERIOD_S  # held pose at the ODOM rate when none streams
-# A held pose is published once no sample came for this long in IDLE or ERROR: at rest
-# (the last counts showed no motion) after one telemetry period and a half; otherwise
-# (a firmware without the 20 Hz ENC while the wheels turn) after the braking is over.
 STOP_REPLY_TIMEOUT_S = 1.0
 SHUTDOWN_STOP_TIMEOUT_S = 0.5
 SHUTDOWN_GOALS_TIMEOUT_S = 2.0  # goals in flight end (aborted) within this after the STOP
