@@ -3,7 +3,9 @@
 It is not the firmware (the simulated robot runs the real one). It plays just
 enough of the protocol for a host to connect: it answers ``STOP`` with
 ``DONE`` (the driver's link handshake) and, when asked, the first ``VEL``
-after a STOP with ``OK``. Every complete line it reads is kept as
+after a STOP with ``OK``; with ``idle_enc`` set (in-process only) it sends
+the ENC of a robot at rest once a second (unchanged counts), which a
+calibration waits for after its STOP. Every complete line it reads is kept as
 (monotonic time of the read that completed it, bytes without terminator,
 number of that read): lines that share a read were queued in the pty while
 this reader was not running.
@@ -85,6 +87,8 @@ class PtyPeer:
         self._closed = False
         self._closing = threading.Event()
         self._child = None
+        self.idle_enc = False  # settable: ENC,FL:0,...,t_us once a second (in-process only)
+        self._next_enc = 0.0
         if own_process:
             self._child = subprocess.Popen(
                 [sys.executable, '-m', 'harness.pty_peer', '--fd', str(self.master),
@@ -136,9 +140,12 @@ class PtyPeer:
         reads = 0
         while not self._closing.is_set():
             lines, pending, data = read_lines(self.master, pending, 0.02)
+            now = time.monotonic()
+            if self.idle_enc and now >= self._next_enc:
+                self._next_enc = now + 1.0
+                self.write('ENC,FL:0,FR:0,RL:0,RR:0,t_us:%d' % (int(now * 1e6) % 2 ** 32))
             if data is None:
                 continue
-            now = time.monotonic()
             reads += 1
             self.raw += data
             for line in lines:

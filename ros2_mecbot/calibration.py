@@ -52,6 +52,8 @@ STOP_TIMEOUT_S = 1.0
 REST_TIMEOUT_S = 2.0
 """Before CALIB the wheels must stand still: braking from top speed takes about 0.3 s, and
 at rest the firmware's first ENC after the DONE comes 1 s after it (protocol.md 9.3)."""
+REST_POLL_S = 0.05
+"""How often the wait for rest looks whether the calibration still holds the robot."""
 BRAKE_SETTLE_S = 0.3
 """...and the ENC that shows the rest must come at least that long after the DONE: a body
 still sliding turns a braked wheel by less than a count per ENC period at first."""
@@ -397,14 +399,16 @@ class CalibrationFeature:
                 if not token.active:
                     return token.end_reason
                 return 'no DONE to the STOP before CALIB (serial link %s)' % node.link_state
-            at_rest = await node.ros_future(rest)
+            while not rest.done() and token.active:  # /stop, e-stop, shutdown end it
+                await node.ros_future(rest, timeout=REST_POLL_S)
+            at_rest = rest.result() if rest.done() else None
         finally:
             node.replies.give_up(rest)
         if not token.active:
             return token.end_reason
         if at_rest is None:
-            return ('no ENC showed the wheels at rest %.0f s after STOP (serial link %s): '
-                    'not calibrating' % (REST_TIMEOUT_S, node.link_state))
+            return ('no ENC showed the wheels at rest within %.0f s of the STOP (serial link '
+                    '%s): not calibrating' % (STOP_TIMEOUT_S + REST_TIMEOUT_S, node.link_state))
         return None
 
     async def _follow(self, token, run, finished, written, goal_handle):

@@ -7,7 +7,8 @@ the simulated UART receives are counted), the move goal, a second
 calibration (service and action) and the wiring check are refused at once
 with the reason, /odom and /diagnostics go on, the feedback walks through
 the phases, and the result holds the values the firmware saved. Then a
-cancel: STOP, ``CALIB,aborted``, the EEPROM untouched.
+cancel: STOP, ``CALIB,aborted``, the EEPROM untouched. And a wheel turned by
+hand: no ENC after the STOP shows the rest, so no CALIB goes out.
 """
 
 import time
@@ -190,3 +191,31 @@ def test_cancel_aborts_calibration_eeprom_untouched(ros, sim, driver):
     assert not call.result().success and 'aborted' in call.result().message
     assert 'STOP' in call.result().message
     wait_until(lambda: driver.firmware_state == 'idle', 3.0, 'idle after abort')
+
+
+def test_a_wheel_that_never_rests_aborts_before_calib(ros, sim, driver):
+    # A wheel turned by hand (40 counts/s: a count every 25 ms, so every ENC after the
+    # STOP shows motion): the dead-zone scan would read it as turning at PWM 0. The
+    # calibration must end without CALIB, the EEPROM untouched.
+    from ros2_mecbot import protocol as proto
+    goals = Goals(ros)
+    time.sleep(0.5)
+    before = eeprom(sim)
+    started = driver.replies.expect(lambda e, _s: isinstance(e, proto.CalibStart))
+    assert sim.control('hand FL 40').startswith('ok')
+    try:
+        calibration = goals.send(goals.calibrate, Calibrate.Goal())
+        assert calibration.accepted
+        # STOP_TIMEOUT_S + REST_TIMEOUT_S (calibration.py) after the STOP, and the answer.
+        wait_until(calibration.result_future.done, 5.0, 'calibration result')
+    finally:
+        sim.control('hand FL off')
+    answer = calibration.result_future.result()
+    print('turning wheel: %s %r' % (answer.status, answer.result.message))
+    assert answer.status == GoalStatus.STATUS_ABORTED and not answer.result.success
+    assert 'at rest' in answer.result.message
+    assert not started.done(), 'CALIB was sent with a wheel turning'
+    driver.replies.give_up(started)
+    assert driver.arbiter.owner()[0] == 'idle'
+    time.sleep(0.5)  # the simulator writes its EEPROM file within 0.2 s of a change
+    assert eeprom(sim) == before

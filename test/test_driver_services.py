@@ -28,6 +28,7 @@ def lone_driver(monkeypatch):
     for key, value in isolated_ros_env().items():
         monkeypatch.setenv(key, value)
     peer = PtyPeer()
+    peer.idle_enc = True  # at rest: the calibration's STOP is followed by a resting ENC
     context = rclpy.Context()
     rclpy.init(context=context)
     driver = MecbotDriver(context=context, parameter_overrides=[

@@ -15,6 +15,7 @@ import yaml
 
 from conftest import REPO, wait_until
 from harness.pty_peer import PtyPeer
+from ros2_mecbot import calibration
 from ros2_mecbot.driver_node import MecbotDriver, PARAMETERS
 
 DRIVER_YAML = REPO / 'config' / 'driver.yaml'
@@ -80,18 +81,25 @@ def test_odom_and_base_frame_are_the_ones_given(ros, start, peer):
 
 def test_calibrate_timeout_expires_on_a_live_link_that_never_answers(ros, start, peer):
     timeout = 10.0  # the least the parameter allows (driver_node.PARAMETERS)
+    peer.idle_enc = True  # at rest: the calibration's STOP is followed by a resting ENC
     node = start(port=peer.path, calibrate_timeout=timeout)
     client = ros.probe.create_client(Trigger, 'calibrate')
     assert client.wait_for_service(timeout_sec=10.0)
-    t0 = time.monotonic()
     future = client.call_async(Trigger.Request())
-    # The answer is the timeout's: not before it, and not much after (the service's
-    # future expires on the driver's own timer; 3 s for a loaded host's executors).
-    wait_until(future.done, timeout + 3.0, 'the calibrate answer')
-    took = time.monotonic() - t0
+    # The timeout runs from CALIB on the wire (the STOP before it and the wait for the
+    # wheels at rest come first). The answer is the timeout's: not before it, and not
+    # much after: the STOP it sends waits STOP_TIMEOUT_S for CALIB,aborted, and the
+    # service's future expires on the driver's own timer (3 s for a loaded host).
+    late_by = calibration.STOP_TIMEOUT_S + 3.0
+    wait_until(future.done, calibration.STOP_TIMEOUT_S + calibration.REST_TIMEOUT_S
+               + timeout + late_by, 'the calibrate answer')
+    answered = time.monotonic()
     response = future.result()
     assert not response.success
     assert 'no result within %.0f s' % timeout in response.message, response.message
-    assert took >= timeout - 0.1, 'answered after %.1f s, before calibrate_timeout' % took
-    assert 'CALIB' in peer.received, 'CALIB never sent'
+    calib_at = [t for t, line, _ in list(peer.lines) if line == b'CALIB']
+    assert calib_at, 'CALIB never sent'
+    took = answered - calib_at[0]
+    assert timeout - 0.1 <= took <= timeout + late_by, \
+        'answered %.1f s after CALIB, calibrate_timeout %.0f s' % (took, timeout)
     assert node.link_state == 'connected'  # the link stayed up: the firmware was silent
