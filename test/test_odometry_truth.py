@@ -43,7 +43,9 @@ TWIST_AT_REST_S = 0.1          # /odom twist zero within 0.1 s of the true rest
 # The timing checks (at the stamp, twist at rest) compare stamps with the simulator's
 # clock. A simulator on a loaded host falls behind real time and catches up (up to
 # 250 ms), so its firmware clock is not steady and a stamp cannot be judged finer than
-# that wander. Judged when the wander stays under 5 ms (1.5 mm at 0.3 m/s).
+# that wander. Judged when the wander stays under 5 ms (1.5 mm at 0.3 m/s), seen both
+# by control round trips and by the simulator's own pacing (a stall it caught up
+# between two round trips shows only there: the truth's behind_s).
 WANDER_LIMIT_S = 0.005
 
 

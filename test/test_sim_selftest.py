@@ -17,8 +17,11 @@ the wiring faults (test_wiring_sim.py), EEPROM across runs (test_firmware_sim.py
 """
 
 import contextlib
+import json
 import os
 import re
+import signal
+import time
 
 import pytest
 
@@ -210,3 +213,32 @@ def test_each_encoder_edge_is_one_interrupt_and_one_count(selftest_elf, tmp_path
     # the program's counts are the ideal decoder's of the same pins (truth 'ticks')
     counts = counts_of(run.output()[-1][1])
     assert [sign * c for sign, c in zip(SIGNS, counts)] == log[-1]['ticks']
+
+
+# ---- pacing ------------------------------------------------------------------------
+
+def test_a_stall_of_the_simulator_shows_in_its_truth_as_behind_s(selftest_elf, tmp_path):
+    # In real time (--speed 1), the one test here on the wall clock: a host that
+    # stops the simulator for 0.15 s (here SIGSTOP) puts it at least that far behind
+    # its pace; caught up, that leaves no offset between the clocks, so the truth
+    # line is where it shows (harness.bench.odometry judges stamps by it).
+    stall_s = 0.15
+    sim = SimulatedRobot(workdir=tmp_path, speed=1.0, elf=selftest_elf)
+    sim.start()
+    try:
+        assert poll_until(lambda: sim.truth()['t'] > 0.5, 10.0)
+        stopped_at = sim.truth()['t']
+        os.kill(sim.process.pid, signal.SIGSTOP)
+        time.sleep(stall_s)
+        os.kill(sim.process.pid, signal.SIGCONT)
+        assert poll_until(lambda: sim.truth()['t'] > stopped_at + 0.5, 10.0)
+    finally:
+        sim.stop()
+    with open(sim.truth_path) as f:
+        records = [json.loads(line) for line in f if line.endswith('\n')]
+    after = [r['behind_s'] for r in records if r['t'] >= stopped_at]
+    print('FIGURE SIGSTOP %.2f s: the most behind after it %.3f s' % (stall_s, max(after)))
+    # Behind by the stall less what it was ahead when stopped (its 1 ms chunk) and the
+    # signals' delivery: within the 5 ms to which test_odometry_truth judges stamps
+    # by this field (WANDER_LIMIT_S), the resolution it needs.
+    assert max(after) >= stall_s - 0.005

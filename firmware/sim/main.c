@@ -319,6 +319,8 @@ static void main_loop(sim_t *s)
 		if (s->speed > 0) {
 			double sim_el = (double)(sim_cycle(s) - pace_cycle) / s->freq / s->speed;
 			ahead = sim_el - (now - pace_wall);
+			if (-ahead > s->pace_behind_s)
+				s->pace_behind_s = -ahead; // the truth line says it (a stall caught up)
 			if (ahead < -0.25) {
 				// too far behind: say so (at most every 5 s) and re-anchor
 				if (now - last_warn > 5.0) {

@@ -41,6 +41,7 @@ static void write_truth(sim_t *s)
 	if (!s->truth)
 		return;
 	truth_json(s, line, sizeof line);
+	s->pace_behind_s = 0;
 	fputs(line, s->truth);
 	fputc('\n', s->truth);
 	fflush(s->truth);
@@ -198,9 +199,9 @@ int truth_json(sim_t *s, char *buf, int len)
 		"\"ticks\": [%lld, %lld, %lld, %lld], \"wheel_ticks\": " FOUR0 ", "
 		"\"wheel_rate\": " FOUR ", \"duty\": " FOUR ", "
 		"\"slip\": " FOUR4 ", \"current\": " FOUR3 ", \"load\": " FOUR3 ", "
-		"\"battery_v\": %.3f, \"logic_v\": %.3f, \"soc\": %.5f}",
+		"\"battery_v\": %.3f, \"logic_v\": %.3f, \"soc\": %.5f, \"behind_s\": %.4f}",
 		sim_seconds(s), b->x, b->y, b->theta, vx, vy, wz,
 		ticks[0], ticks[1], ticks[2], ticks[3], EACH(WHEEL_TICKS),
 		EACH(RATE), EACH(DUTY), EACH(SLIP), EACH(CURRENT), EACH(LOAD), b->power.battery_v,
-		b->power.logic_v, b->power.soc);
+		b->power.logic_v, b->power.soc, s->pace_behind_s);
 }

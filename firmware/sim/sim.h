@@ -222,6 +222,7 @@ typedef struct sim_t {
 	int nsets;
 	double until_s;          // > 0: exit at this sim time
 	double speed;            // 1 = real time, 0 = flat out
+	double pace_behind_s;    // most the run fell behind its real-time pace since the last truth line
 	unsigned seed;           // --seed: the random faults (bytes, encoders)
 	int have_seed;
 	int reset_on_open;

@@ -475,7 +475,9 @@ class SimClock:
 
         A simulator on a loaded host falls behind and catches up (up to 250 ms); the
         firmware's clock then is not a steady clock, and no stamp can be judged finer
-        than this. max - min of (sim - monotonic) over the quick samples.
+        than this. max - min of (sim - monotonic) over the quick samples. A stall
+        that was caught up between two of them leaves no trace here (round trips
+        during it are slow, so left out): TruthReference.behind has it.
         """
         lags = [t - m for m, t, rtt in self.samples if rtt < self.QUICK_S and t0 <= t <= t1]
         return max(lags) - min(lags) if len(lags) >= 2 else math.inf
@@ -536,6 +538,15 @@ class TruthReference:
         a, b = self.records[i - 1], self.records[i]
         f = (t - a['t']) / (b['t'] - a['t']) if b['t'] > a['t'] else 0.0
         return a['wheel_ticks'][wheel] + f * (b['wheel_ticks'][wheel] - a['wheel_ticks'][wheel])
+
+    def behind(self, t1=None):
+        """Return the most the simulator fell behind its real-time pace up to t1 (s).
+
+        From its own pacing (the truth's ``behind_s``): a stall it caught up shows
+        here even when no control round trip saw it.
+        """
+        return max((r.get('behind_s', 0.0) for r in self.records
+                    if t1 is None or r['t'] <= t1), default=0.0)
 
     def path(self, t1=None):
         poses = [p for p, t in zip(self.true, self.times) if t1 is None or t <= t1]
@@ -677,7 +688,7 @@ class StopRig:
                   'slip': distance(wheel, true), 'lost': 0.0, 'rest': rest,
                   'strict_all': max(distance(p, truth.wheel_at(t)) for t, p, _ in messages),
                   'truth': truth, 'messages': messages, 'clock': self.clock_figures(),
-                  'sim_wander': self.clock.wander(t0, truth.times[-1])}
+                  'sim_wander': max(self.clock.wander(t0, truth.times[-1]), truth.behind())}
         if rest is not None:
             late = [(t - rest, twist) for t, _, twist in messages if t >= rest - 1.0]
             moving = [dt for dt, (vx, vy, wz) in late
