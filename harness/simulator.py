@@ -317,6 +317,15 @@ class SimulatedRobot:
         """Turn one wheel by hand at rate ticks/s (wheel-forward); None lets go."""
         return self.control('hand %s %s' % (wheel, 'off' if rate is None else '%g' % rate))
 
+    def set_i2c(self, answering):
+        """Let the PCA9685 answer (True) or NACK every START (False); return the sim time.
+
+        The sim time is when it took effect, from the reply: reading the clock after
+        the reply may already be past what the firmware did next.
+        """
+        reply = self.control('i2c %s' % ('on' if answering else 'off'))
+        return float(reply.rsplit('t=', 1)[1])
+
     def i2c_hang(self, mode='on'):
         """Hold the I2C bus: 'on' (a bus clear releases it), 'stuck' or 'off'."""
         return self.control('i2c hang %s' % mode)

@@ -108,8 +108,7 @@ def test_i2c_off_in_a_steady_tmotor_is_reported_and_the_brake_lands_when_it_answ
     ticks = (sim_time(sim) - t0) * 1000.0 / CONTROL_PERIOD_MS
     assert sent >= ticks / REFRESH_TICKS - 1, (sent, ticks)
     fw.skip()
-    sim.control('i2c off')
-    t_off = sim_time(sim)
+    t_off = sim.set_i2c(False)
     fw.expect('ERROR: I2C fault', 5.0)
     seen_ms = (sim_time(sim) - t_off) * 1000.0
     # The first refresh within 4 ticks, then every write a transfer, one per
@@ -121,8 +120,7 @@ def test_i2c_off_in_a_steady_tmotor_is_reported_and_the_brake_lands_when_it_answ
     # Host side: the line reaches the host and this test reads the clock after it.
     assert seen_ms <= bound_ms + 100.0
     assert not is_braked(sim.truth())       # the chip does not answer: it drives on
-    sim.control('i2c on')
-    t_on = sim_time(sim)
+    t_on = sim.set_i2c(True)
     wait_sim(sim, fw, 0.1)
     t_braked = sim.motors_stopped_at()
     figure('i2c on: the brake lost to the fault landed %.0f ms (sim) later',
@@ -178,8 +176,7 @@ def test_boot_brake_is_checked_when_the_chip_does_not_answer(start_robot, tmp_pa
     fw.expect('ERROR: I2C fault', 3.0)      # the checked brakes of the first ticks failed
     seen_ms = (sim_time(sim) - t_boot) * 1000.0
     assert not is_braked(sim.truth())
-    sim.control('i2c on')
-    t_on = sim_time(sim)
+    t_on = sim.set_i2c(True)
     fw.read_for(0.2)
     t_braked = sim.motors_stopped_at()
     figure('reset during VEL with the chip silent: ERROR: I2C fault %.0f ms after the banner; '

@@ -125,8 +125,8 @@ def check_deadman(r, rig):
     skip_unjudged_timing(r)
     # At the stamp itself, while driving at 0.3 m/s and through the stop: the pose is
     # where the wheels were when the firmware read the counts (1 mm here is 3.3 ms).
-    assert r['strict_drive'] <= STRICT_TARGET_M
-    assert r['strict_all'] <= STRICT_TARGET_M
+    assert r['strict_drive'] <= STRICT_TARGET_M, r['strict_worst']
+    assert r['strict_all'] <= STRICT_TARGET_M, r['strict_worst']
 
 
 @serial

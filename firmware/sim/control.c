@@ -382,7 +382,8 @@ void control_command(sim_t *s, char *line, char *reply, int len, int scripted)
 			return;
 		}
 		s->pca.nack_all = strcmp(argv[1], "off") == 0;
-		snprintf(reply, len, "ok i2c %s", argv[1]);
+		// when it took effect: a host reading the clock afterwards may be late
+		snprintf(reply, len, "ok i2c %s t=%.6f", argv[1], sim_seconds(s));
 	} else if (strcmp(cmd, "bootloader") == 0) {
 		char *end;
 		double secs = argc == 2 ? strtod(argv[1], &end) : -1;

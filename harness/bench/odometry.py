@@ -661,6 +661,18 @@ class StopRig:
                             (v.linear.x, v.linear.y, v.angular.z)))
         return out
 
+    def _worst_at_the_stamp(self, truth, messages, stopped_after):
+        """Return a line on the worst /odom at its stamp (for a failing strict check)."""
+        errors = [(distance(p, truth.wheel_at(t)), t, twist) for t, p, twist in messages]
+        err, t_worst, twist = max(errors, key=lambda e: e[0])
+        near = ', '.join('%+.3f s %.2f mm' % (t - t_worst, e * 1e3)
+                         for e, t, _ in errors if 0 < abs(t - t_worst) <= 0.1)
+        return ('worst %.2f mm at %+.3f s (sim) from the stop, twist (%.3f, %.3f, %.3f); '
+                'neighbours: %s; wander: round trips %.1f ms, pacing %.1f ms'
+                % (err * 1e3, t_worst - stopped_after, *twist, near or 'none',
+                   self.clock.wander(truth.times[0], truth.times[-1]) * 1e3,
+                   truth.behind() * 1e3))
+
     def finish(self, name, t0, stopped_after, **extra):
         """Wait for rest and the settle time; return the scenario's figures (a dict)."""
         self.wait_rest()
@@ -689,6 +701,7 @@ class StopRig:
                   'strict_all': max(distance(p, truth.wheel_at(t)) for t, p, _ in messages),
                   'truth': truth, 'messages': messages, 'clock': self.clock_figures(),
                   'sim_wander': max(self.clock.wander(t0, truth.times[-1]), truth.behind())}
+        result['strict_worst'] = self._worst_at_the_stamp(truth, messages, stopped_after)
         if rest is not None:
             late = [(t - rest, twist) for t, _, twist in messages if t >= rest - 1.0]
             moving = [dt for dt, (vx, vy, wz) in late
