@@ -96,9 +96,9 @@ RATE_SPAN_PERIODS = 3.5
 """Longest count interval (in telemetry periods) whose mean rate is reported as the twist."""
 ODOM_PAIR_WAIT_S = 0.02
 """How long an ODOM waits for the ENC of its telemetry tick (4 ms behind it on the wire)."""
-HOLD_AFTER_S = 0.075
-"""A pose at rest is held (republished, zero twist) this long after its sample: 1.5
-telemetry periods, so a line on time comes first."""
+HOLD_AFTER_PERIODS = 1.5
+"""A pose at rest is held (republished, zero twist) this many telemetry periods after its
+sample, so a line on time comes first."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -316,13 +316,13 @@ class OdometryFusion:
         """Return the held pose at now with zero twist, or None: nothing to hold yet.
 
         Call it while nothing streams (IDLE, ERROR). Only a pose the counts showed at
-        rest is held, HOLD_AFTER_S after its sample: the firmware sends ENC within a
+        rest is held, HOLD_AFTER_PERIODS after its sample: the firmware sends ENC within a
         period of any wheel turning (protocol.md 9.3), so that pose is still right.
         After counts that moved, the next line is owed (braking, or the rest tick);
         a hold then would guess zero twist, and the late lines, stamped before it,
         would come out with moving twist stamped after it (stamps never go back).
         """
-        if not self.at_rest or now - self.last_measured <= HOLD_AFTER_S:
+        if not self.at_rest or now - self.last_measured <= HOLD_AFTER_PERIODS * self.period_s:
             return None
         self.twist = Twist2D()
         self._wheel_velocities = (0.0, 0.0, 0.0, 0.0)

@@ -20,6 +20,7 @@ import pytest
 from std_srvs.srv import Trigger
 
 from conftest import min_streamed_odom, needs_sim, Teleop, wait_until
+from ros2_mecbot.calibration import REST_TIMEOUT_S, STOP_TIMEOUT_S
 
 pytestmark = needs_sim
 
@@ -206,8 +207,9 @@ def test_a_wheel_that_never_rests_aborts_before_calib(ros, sim, driver):
     try:
         calibration = goals.send(goals.calibrate, Calibrate.Goal())
         assert calibration.accepted
-        # STOP_TIMEOUT_S + REST_TIMEOUT_S (calibration.py) after the STOP, and the answer.
-        wait_until(calibration.result_future.done, 5.0, 'calibration result')
+        # The rest is given up STOP_TIMEOUT_S + REST_TIMEOUT_S after the STOP; 2 s to answer.
+        wait_until(calibration.result_future.done,
+                   STOP_TIMEOUT_S + REST_TIMEOUT_S + 2.0, 'calibration result')
     finally:
         sim.control('hand FL off')
     answer = calibration.result_future.result()

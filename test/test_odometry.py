@@ -665,7 +665,7 @@ def test_fusion_holds_only_a_pose_the_counts_showed_at_rest():
     assert later[0].stamp > moving.stamp and later[0].twist.vx > 0.0  # braking
     at_rest = later[-1]
     assert at_rest.twist == o.Twist2D()
-    assert fusion.hold(at_rest.stamp + o.HOLD_AFTER_S / 2) is None
+    assert fusion.hold(at_rest.stamp + o.HOLD_AFTER_PERIODS * fusion.period_s / 2) is None
     held = fusion.hold(at_rest.stamp + 0.1)
     assert held.twist == o.Twist2D() and held.pose == at_rest.pose
     assert held.kind == 'hold' and held.stamp > at_rest.stamp

@@ -661,17 +661,16 @@ class StopRig:
                             (v.linear.x, v.linear.y, v.angular.z)))
         return out
 
-    def _worst_at_the_stamp(self, truth, messages, stopped_after):
-        """Return a line on the worst /odom at its stamp (for a failing strict check)."""
+    @staticmethod
+    def _at_the_stamp(truth, messages, stopped_after):
+        """Return the largest |/odom - wheel ref| at the stamps, and a line on that /odom."""
         errors = [(distance(p, truth.wheel_at(t)), t, twist) for t, p, twist in messages]
         err, t_worst, twist = max(errors, key=lambda e: e[0])
         near = ', '.join('%+.3f s %.2f mm' % (t - t_worst, e * 1e3)
                          for e, t, _ in errors if 0 < abs(t - t_worst) <= 0.1)
-        return ('worst %.2f mm at %+.3f s (sim) from the stop, twist (%.3f, %.3f, %.3f); '
-                'neighbours: %s; wander: round trips %.1f ms, pacing %.1f ms'
-                % (err * 1e3, t_worst - stopped_after, *twist, near or 'none',
-                   self.clock.wander(truth.times[0], truth.times[-1]) * 1e3,
-                   truth.behind() * 1e3))
+        return err, ('worst %.2f mm at %+.3f s (sim) from the stop, twist (%.3f, %.3f, %.3f); '
+                     'neighbours: %s' % (err * 1e3, t_worst - stopped_after, *twist,
+                                         near or 'none'))
 
     def finish(self, name, t0, stopped_after, **extra):
         """Wait for rest and the settle time; return the scenario's figures (a dict)."""
@@ -694,14 +693,17 @@ class StopRig:
         t_end, pose, _ = messages[-1]
         wheel, true = truth.wheel_at(t_end), truth.true_at(t_end)
         rest = truth.rest_time(stopped_after)
+        strict_all, strict_worst = self._at_the_stamp(truth, messages, stopped_after)
+        round_trip_wander = self.clock.wander(t0, truth.times[-1])
         result = {'name': name, 'source': self.source, 'path': truth.path(),
                   'wheel_path': sum(distance(a, b) for a, b in zip(truth.wheel, truth.wheel[1:])),
                   'final_wheel': distance(pose, wheel), 'final_true': distance(pose, true),
                   'slip': distance(wheel, true), 'lost': 0.0, 'rest': rest,
-                  'strict_all': max(distance(p, truth.wheel_at(t)) for t, p, _ in messages),
+                  'strict_all': strict_all,
                   'truth': truth, 'messages': messages, 'clock': self.clock_figures(),
-                  'sim_wander': max(self.clock.wander(t0, truth.times[-1]), truth.behind())}
-        result['strict_worst'] = self._worst_at_the_stamp(truth, messages, stopped_after)
+                  'sim_wander': max(round_trip_wander, truth.behind()),
+                  'strict_worst': '%s; wander: round trips %.1f ms, pacing %.1f ms' % (
+                      strict_worst, round_trip_wander * 1e3, truth.behind() * 1e3)}
         if rest is not None:
             late = [(t - rest, twist) for t, _, twist in messages if t >= rest - 1.0]
             moving = [dt for dt, (vx, vy, wz) in late
