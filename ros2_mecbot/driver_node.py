@@ -706,11 +706,16 @@ class MecbotDriver(LifecycleNode):
         # Once the counts showed the rest, publish the held pose with zero twist at
         # 20 Hz so consumers such as Nav2 always have a recent transform. A late
         # sample in a streaming state is not papered over: the gap stays visible; so
-        # does a lost link. An ODOM whose ENC was lost goes out here.
+        # does a lost link. An ODOM whose ENC was lost goes out here. No hold while a
+        # motion command awaits its reply: the wheels may turn from its write on, and
+        # a late reader (its reply and the first ENC unread) would stamp the rest pose
+        # at a moment the robot was already moving. _on_write notes the command under
+        # this lock before the write, so a hold that passes here is stamped before it.
         with self._lock:
             sample = self._odometry.flush(now)
             if (sample is None and self._link_state == 'connected'
-                    and self.tracker.state in (FirmwareState.IDLE, FirmwareState.ERROR)):
+                    and self.tracker.state in (FirmwareState.IDLE, FirmwareState.ERROR)
+                    and not self.tracker.motion_owed(now)):
                 sample = self._odometry.hold(now)
         if sample is not None:
             self._publish_sample(sample)

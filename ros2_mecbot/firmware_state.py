@@ -111,6 +111,16 @@ class FirmwareTracker:
         elif kind is not None:
             self._owed.append((kind, written_at))
 
+    def motion_owed(self, now: float | None = None) -> bool:
+        """Return True while a command that can move the wheels awaits its acknowledgement.
+
+        Every owed kind can (VEL, a move, TMOTOR, TENC, CALIB; STOP is tracked
+        apart). The firmware acts on it before its reply is read: from its write
+        on, the last counts no longer tell where the wheels are now.
+        """
+        self._expire(self._clock() if now is None else now)
+        return bool(self._owed)
+
     def link_lost(self) -> None:
         """No port: the state is unknown and nothing more will be answered."""
         self.state = FirmwareState.UNKNOWN

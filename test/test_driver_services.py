@@ -4,7 +4,8 @@ The driver spins alone on a SingleThreadedExecutor (as `ros2 run` runs it)
 against a scripted peer on a pty (no simulator): CALIB is answered only when
 the test says so. While the calibrate call waits, a second calibrate is
 refused at once, /diagnostics keeps its rate, and stop answers; STOP's DONE
-ends the wait only when the test sends ``CALIB,aborted``.
+ends the wait only when the test sends ``CALIB,aborted``. The same peer
+answers a VEL late, to show that no held pose goes out while it awaits its OK.
 """
 
 import threading
@@ -103,3 +104,32 @@ def test_calibrate_with_the_link_down_is_refused_at_once(lone_driver):
           % (call.result().message, answered_in * 1e3))
     assert not call.result().success and 'serial link disconnected' in call.result().message
     assert answered_in < 1.0  # not calibrate_timeout (90 s, here 30 s)
+
+
+def test_no_held_pose_while_a_velocity_awaits_its_ok(lone_driver):
+    # At rest the driver republishes the held pose at 20 Hz (stamped now). Once a VEL
+    # is written the firmware may drive before its OK is read: a hold then would put
+    # the rest pose at a moment the wheels already turned. The peer answers the VEL
+    # 0.2 s late (under ACK_EXPIRY_S, so it still counts as the answer); no /odom may
+    # be stamped in between. Without the rule, holds come every 50 ms: about four.
+    from nav_msgs.msg import Odometry
+    from harness.cmd_vel import Teleop
+    driver, client, peer = lone_driver
+    wall_minus_monotonic = time.time() - time.monotonic()
+    stamps = []
+    client.create_subscription(Odometry, '/odom', lambda m: stamps.append(
+        m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 - wall_minus_monotonic), 50)
+    assert poll_until(lambda: len(stamps) >= 10, 5.0), 'no held pose at rest'
+    teleop = Teleop(client, '/cmd_vel').start(0.2)
+    try:
+        assert poll_until(lambda: peer.vel_lines(), 5.0), 'no VEL written'
+        vel_read = peer.vel_lines()[0][0]
+        time.sleep(0.2)
+        ok_written = time.monotonic()
+        peer.write('OK')
+        assert poll_until(lambda: driver.firmware_state == 'velocity', 3.0)
+    finally:
+        teleop.stop()
+    time.sleep(0.1)  # what was published meanwhile has arrived
+    during = [s for s in stamps if vel_read + 0.001 < s < ok_written]
+    assert not during, '%d /odom stamped while the VEL awaited its OK' % len(during)

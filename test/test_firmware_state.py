@@ -168,3 +168,24 @@ def test_reply_waiters_are_thread_safe():
         thread.join()
     waiters.offer(proto.Ok())
     assert all(f.result(0) == proto.Ok() for f in futures)
+
+
+def test_motion_is_owed_from_the_write_to_the_acknowledgement(tracker):
+    # The driver holds no pose meanwhile (driver_node._fill_odometry): the firmware may
+    # already drive while its reply waits unread.
+    tr, clock = tracker
+    feed(tr, clock, proto.Ready())
+    tr.command_written(proto.stop(), clock.t)
+    assert not tr.motion_owed()  # STOP moves nothing
+    for command, reply in ((proto.vel(100, 0, 0), proto.Ok()),
+                           (proto.move('FWD', 100, 5000), proto.Ok()),
+                           (proto.tmotor('FL', 120), proto.TmotorAck('FL', 120)),
+                           (proto.calib(), proto.CalibStart())):
+        tr.command_written(command, clock.t)
+        assert tr.motion_owed(), command
+        feed(tr, clock, reply, driving=command.startswith(b'VEL'))
+        assert not tr.motion_owed(), command
+        feed(tr, clock, proto.Done())
+    tr.command_written(proto.vel(100, 0, 0), clock.t)  # its OK lost on the wire
+    assert tr.motion_owed(clock.t + ACK_EXPIRY_S - 0.01)
+    assert not tr.motion_owed(clock.t + ACK_EXPIRY_S + 0.01)
