@@ -34,8 +34,9 @@ The estimator
   ``bucket_s`` of firmware time over the last ``window_s``. The drift rate
   (firmware clock against host clock: a ceramic resonator is off by up to
   0.5 %, a loaded simulator runs slower than real time) is the slope between
-  the lowest point of the older and of the newer half of the window (lowest
-  after removing the current drift estimate, so it converges). The
+  the lowest point of the older and of the newer half of the window's samples
+  (halves by count, so that neither rests on a fresh epoch's one or two idle
+  lines; lowest after removing the current drift estimate, so it converges). The
   offset is the lowest line of that slope under every kept sample, so no
   sample ever maps to a time after it was read.
 * **Steps.** If every sample of the last ``step_confirm_s`` (at least three)
@@ -75,6 +76,7 @@ class _Bucket:
     index: int       # floor(firmware seconds / bucket_s)
     fw_s: float      # firmware seconds of the lowest sample in it
     offset_s: float  # its offset (read - line time - firmware time)
+    count: int = 1   # samples that fell in it
 
 
 def line_time_s(line_bytes: int, baud: int = 115200) -> float:
@@ -271,6 +273,7 @@ class FirmwareClock:
             # the bucket's last sample instead of its quickest.
             if offset - self.drift * fw_s < last.offset_s - self.drift * last.fw_s:
                 last.fw_s, last.offset_s = fw_s, offset
+            last.count += 1
         else:
             self._buckets.append(_Bucket(index, fw_s, offset))
         while self._buckets and self._buckets[0].fw_s < fw_s - self.window_s:
@@ -278,19 +281,35 @@ class FirmwareClock:
 
     def _fit(self) -> None:
         buckets = self._buckets
-        if len(buckets) >= 4:
-            half = len(buckets) // 2
-            items = list(buckets)
-            detrended = lambda b: b.offset_s - self.drift * b.fw_s  # noqa: E731
-            old = min(items[:half], key=detrended)
-            new = min(items[half:], key=detrended)
-            if new.fw_s - old.fw_s >= self.min_rate_span_s:
-                slope = (new.offset_s - old.offset_s) / (new.fw_s - old.fw_s)
+        if len(buckets) >= 4 and buckets[-1].fw_s - buckets[0].fw_s >= self.min_rate_span_s:
+            slope = self._floor_slope()
+            if slope is not None:
                 self.drift = max(-self.max_drift, min(self.max_drift, slope))
         # The line of that slope under every kept sample, anchored at the newest one.
         self._anchor_fw = buckets[-1].fw_s
         self._anchor_offset = min(b.offset_s - self.drift * (b.fw_s - self._anchor_fw)
                                   for b in buckets)
+
+    def _floor_slope(self) -> float | None:
+        """Return the slope between the lowest sample of the older and of the newer half.
+
+        Halves by samples, not by time: each holds half the samples of the window, so
+        neither minimum rests on one or two lines. (Halves of the buckets let a fresh
+        epoch's first idle lines, two samples, be the older half: read 26 ms late, they
+        tilted the line by 1 % in 2 s.) None: the two lie under min_rate_span_s apart.
+        """
+        items = list(self._buckets)
+        half, seen, split = sum(b.count for b in items) / 2.0, 0, 1
+        for split, b in enumerate(items[:-1], start=1):
+            seen += b.count
+            if seen >= half:
+                break
+        detrended = lambda b: b.offset_s - self.drift * b.fw_s  # noqa: E731
+        old = min(items[:split], key=detrended)
+        new = min(items[split:], key=detrended)
+        if new.fw_s - old.fw_s < self.min_rate_span_s:
+            return None
+        return (new.offset_s - old.offset_s) / (new.fw_s - old.fw_s)
 
     def _envelope(self, fw_s: float) -> float:
         return self._anchor_offset + self.drift * (fw_s - self._anchor_fw)

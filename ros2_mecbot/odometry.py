@@ -131,11 +131,13 @@ class _PendingOdom:
     fresh: bool       # first ODOM after a first VEL: its interval starts at an unknown point
 
 
-def _enc_line_bytes(enc: Enc) -> int:
+def enc_line_bytes(enc: Enc) -> int:
+    """Return the bytes of an ENC line on the wire, CR LF included (its wire time)."""
     return len('ENC,FL:%d,FR:%d,RL:%d,RR:%d,t_us:%d' % (*enc.counts, enc.t_us)) + 2
 
 
-def _odom_line_bytes(odom: Odom) -> int:
+def odom_line_bytes(odom: Odom) -> int:
+    """Return the bytes of an ODOM line on the wire, CR LF included."""
     return len('ODOM,%d,%d,%d' % (odom.vx_mm_s, odom.vy_mm_s, odom.wz_mrad_s)) + 2
 
 
@@ -269,14 +271,14 @@ class OdometryFusion:
             return None
         sample = self._flush_pending() if self._pending is not None else None
         vx, vy, wz = wire_to_twist(odom.vx_mm_s, odom.vy_mm_s, odom.wz_mrad_s)
-        self._pending = _PendingOdom(Twist2D(vx, vy, wz), read_at, _odom_line_bytes(odom),
+        self._pending = _PendingOdom(Twist2D(vx, vy, wz), read_at, odom_line_bytes(odom),
                                      self._odom_fresh)
         self._odom_fresh = False
         return sample
 
     def enc(self, enc: Enc, read_at: float) -> OdometrySample | None:
         """Take an ENC line read at host monotonic read_at; return the sample to publish."""
-        line_bytes = _enc_line_bytes(enc)
+        line_bytes = enc_line_bytes(enc)
         if self._pending is not None:
             line_bytes += self._pending.line_bytes  # sent right before it, same tick
         restarts = self.clock.restarts

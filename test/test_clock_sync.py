@@ -232,3 +232,26 @@ def test_garbled_t_us_ahead_is_dropped_by_the_next_line():
     errors = link.stream(clock, 5.05, 3.0)
     assert clock.outliers == 1 and clock.restarts == 0 and clock.steps == 0
     assert len(errors) == 60 and max(abs(e) for e in errors) < link.d_min + 0.003
+
+
+def test_a_late_first_line_does_not_tilt_the_clock():
+    # A fresh epoch (seen on the simulated robot, a rig 2 s after connecting): the boot's
+    # ENC read 35 ms late and one 1 Hz idle ENC 26 ms late, then the drive's 20 Hz ENCs
+    # read promptly. A drift fitted to those few early lines (then -1.2 %) tilted the
+    # envelope: stamps 25 ms early within 2 s. Only the floor the lines show may move
+    # the drift: stamps once the drive began stay within 0.5 ms early / 3 ms late.
+    # The drive's first second is read 0.5 ms later than the rest (the reader settling),
+    # so the quickest of the newer lines lies over 2 s after the idle one.
+    clock = cs.FirmwareClock()
+    link = FakeLink(jitter=0.0001)
+
+    def feed(fw_s, extra=0.0):
+        t_us, read_at, true = link.sample(fw_s)
+        return clock.observe(t_us, read_at + extra, ENC_BYTES) - true
+    feed(0.022, extra=0.035)
+    feed(1.022, extra=0.026)
+    errors = [feed(fw, extra=0.0005 if fw < 3.2 else 0.0)
+              for fw in (2.1 + 0.05 * i for i in range(100))]  # 5 s of driving
+    assert min(errors) >= -0.0005, 'stamps %.1f ms early' % (-min(errors) * 1e3)
+    assert max(errors) < link.d_min + 0.003
+    assert abs(clock.drift) < 1e-3

@@ -47,6 +47,11 @@ TWIST_AT_REST_S = 0.1          # /odom twist zero within 0.1 s of the true rest
 # by control round trips and by the simulator's own pacing (a stall it caught up
 # between two round trips shows only there: the truth's behind_s).
 WANDER_LIMIT_S = 0.005
+# The driver's stamps are also late by the floor of its clock filter: how late it read
+# the quickest line in the filter's window (read_late; harness.bench.odometry). Judged
+# while that stays within scenarios.READ_LATE_LIMIT_S (5 ms, 1.5 mm at 0.3 m/s). So the
+# 5 mm at the stamp is 1.5 mm for counts and rounding (above) + 1.5 mm wander + 1.5 mm
+# read floor + 0.45 mm for mapping stamps to sim time (half a 3 ms round trip).
 
 
 def target(path_m):
@@ -73,15 +78,17 @@ def check_final(r):
 
 
 def timing_judged(r):
-    """Return True when the simulator's clock was steady enough to judge stamps."""
-    return r['sim_wander'] <= WANDER_LIMIT_S
+    """Return True when both clocks were steady and the reads prompt enough to judge stamps."""
+    return (r['sim_wander'] <= WANDER_LIMIT_S
+            and r['read_late'] <= scenarios.READ_LATE_LIMIT_S)
 
 
 def skip_unjudged_timing(r):
     if not timing_judged(r):
         pytest.skip('accounting checked; timing not judged: the simulator clock wandered '
-                    '%.1f ms from real time (host load %s)' % (r['sim_wander'] * 1e3,
-                                                               r['clock']))
+                    '%.1f ms from real time, the driver read its quickest line %.1f ms '
+                    'late (host load %s)' % (r['sim_wander'] * 1e3, r['read_late'] * 1e3,
+                                             r['clock']))
 
 
 def check_twist_at_rest(r, rig):

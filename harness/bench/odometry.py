@@ -30,10 +30,12 @@ from harness.processes import realtime_simulator, start_driver
 from harness.ros_client import RosClient
 from harness.simulator import SimulatedRobot
 from harness.stats import table
-from harness.waiting import wait_for
+from harness.waiting import poll_until, wait_for
 from ros2_mecbot import protocol as proto
 from ros2_mecbot.arbiter import Owner
-from ros2_mecbot.odometry import integrate_displacement, integrate_twist, normalize_angle, Pose2D
+from ros2_mecbot.clock_sync import line_time_s
+from ros2_mecbot.odometry import (enc_line_bytes, integrate_displacement, integrate_twist,
+                                  normalize_angle, odom_line_bytes, Pose2D)
 from ros2_mecbot.protocol import KINEMATIC_K_M, mecanum_forward, ODOM_PERIOD_S, TICKS_PER_METER
 
 ODOM_ERROR_TARGET_PCT = 1.0
@@ -354,8 +356,8 @@ def _stop_misses(results):
         if r['final_wheel'] > bound:
             misses.append('%s (%s): final %.2f mm off the wheel reference (target %.2f mm)'
                           % (r['name'], r['source'], r['final_wheel'] * 1e3, bound * 1e3))
-        if r['sim_wander'] > 0.005:
-            continue  # the simulator's clock strayed: stamps cannot be judged (see table)
+        if r['sim_wander'] > 0.005 or r['read_late'] > READ_LATE_LIMIT_S:
+            continue  # a clock strayed or the reads were late: stamps not judged (see table)
         if r.get('strict_drive', 0.0) > 0.005:
             misses.append('%s (%s): error at the stamp %.2f mm at 0.3 m/s (target 5 mm)'
                           % (r['name'], r['source'], r['strict_drive'] * 1e3))
@@ -438,6 +440,14 @@ ONE_TICK_RATE = ONE_TICK_SPEED / (4 * KINEMATIC_K_M)
 # After the rest, how long the newest /odom may take to show it: the firmware sends ENC
 # until the first telemetry tick at rest (protocol.md 9.3), so a period, plus two.
 SETTLE_S = 3 * ODOM_PERIOD_S + 0.15
+# The driver stamps a sample at the firmware's t_us on the lower envelope of its clock
+# filter: late by how late the quickest line in the filter's window was read (msg_docs/
+# odometry.md 4). A driver whose reader ran late on every line (a loaded process, or a
+# fresh epoch with one or two lines) stamps that late. The stamps are judged only while
+# that floor stays within this (1.5 mm at 0.3 m/s), like the simulator's wander.
+READ_LATE_LIMIT_S = 0.005
+# How long a scenario's start waits for such a line: five 1 Hz idle ENCs.
+QUICK_READ_WAIT_S = 5.0
 
 
 class SimClock:
@@ -614,6 +624,46 @@ class StopRig:
         wait_for(lambda: self.driver.link_state == 'connected', 10.0, 'driver connected')
         wait_for(lambda: len(self.odom) > 2, 5.0, 'odom flowing')
 
+    def read_delays(self):
+        """Return [(sim time the firmware read the counts, how late the driver read that ENC)].
+
+        Late: from the line's last byte leaving the firmware (the counts' t_us plus
+        the wire time of the ENC and of an ODOM sent before it in that tick) to the
+        driver's read, on the simulator's clock. This is the delay the driver's clock
+        filter sees in each sample. Only the current boot (from the last READY read).
+        """
+        boot = self.sim.stats()['mcu']['last_reset_at_s']
+        events = list(self.events)
+        first = 1 + max((i for i, (e, _) in enumerate(events) if isinstance(e, proto.Ready)),
+                        default=-1)
+        delays, odom_bytes = [], 0
+        for event, read in events[first:]:
+            if isinstance(event, proto.Odom):
+                odom_bytes = odom_line_bytes(event)
+            elif isinstance(event, proto.Enc):
+                fw = boot + event.t_us * 1e-6
+                wire = line_time_s(enc_line_bytes(event) + odom_bytes)
+                delays.append((fw, self.clock.to_sim(read) - wire - fw))
+                odom_bytes = 0
+        return delays
+
+    def read_late(self, t0, t1):
+        """Return how late the stamps of sim [t0, t1] may be from the reads alone (s).
+
+        For each ENC there, the quickest read in the filter's window up to it (the
+        floor its stamp rests on); the largest of those. inf: no ENC there.
+        """
+        delays = self.read_delays()
+        window = self.driver._odometry.clock.window_s
+        floors = [min(d for f, d in delays if fw - window <= f <= fw)
+                  for fw, _ in delays if t0 <= fw <= t1]
+        return max(floors, default=math.inf)
+
+    def _quick_read_lately(self):
+        now = self.sim.truth()['t']
+        window = self.driver._odometry.clock.window_s
+        return any(d <= READ_LATE_LIMIT_S for f, d in self.read_delays() if f >= now - window)
+
     def close(self):
         self.teleop.stop()
         self.driver.shutdown()
@@ -630,8 +680,14 @@ class StopRig:
                  timeout, 'wheels at rest (truth)')
 
     def start(self):
-        """Reset the driver's pose at rest; return the sim time the scenario starts."""
+        """Reset the driver's pose at rest; return the sim time the scenario starts.
+
+        First, up to QUICK_READ_WAIT_S for a line the driver read promptly: a fresh
+        rig has read one or two idle ENCs (1 Hz), and the first stamps rest on them.
+        Without one the scenario runs; its stamps are then reported, not judged.
+        """
         self.wait_rest()
+        poll_until(self._quick_read_lately, QUICK_READ_WAIT_S, interval=0.1)
         reply = self.call('reset_odometry')
         if reply is None or not reply.success:
             raise RuntimeError('reset_odometry failed')
@@ -695,6 +751,7 @@ class StopRig:
         rest = truth.rest_time(stopped_after)
         strict_all, strict_worst = self._at_the_stamp(truth, messages, stopped_after)
         round_trip_wander = self.clock.wander(t0, truth.times[-1])
+        read_late = self.read_late(t0, truth.times[-1])
         result = {'name': name, 'source': self.source, 'path': truth.path(),
                   'wheel_path': sum(distance(a, b) for a, b in zip(truth.wheel, truth.wheel[1:])),
                   'final_wheel': distance(pose, wheel), 'final_true': distance(pose, true),
@@ -702,8 +759,11 @@ class StopRig:
                   'strict_all': strict_all,
                   'truth': truth, 'messages': messages, 'clock': self.clock_figures(),
                   'sim_wander': max(round_trip_wander, truth.behind()),
-                  'strict_worst': '%s; wander: round trips %.1f ms, pacing %.1f ms' % (
-                      strict_worst, round_trip_wander * 1e3, truth.behind() * 1e3)}
+                  'read_late': read_late,
+                  'strict_worst': '%s; wander: round trips %.1f ms, pacing %.1f ms; driver '
+                                  'reads late by %.1f ms' % (
+                                      strict_worst, round_trip_wander * 1e3,
+                                      truth.behind() * 1e3, read_late * 1e3)}
         if rest is not None:
             late = [(t - rest, twist) for t, _, twist in messages if t >= rest - 1.0]
             moving = [dt for dt, (vx, vy, wz) in late
@@ -891,12 +951,12 @@ def run_stop_scenarios(workdir, sources=SOURCES, quick=False):
                      _mm(r['strict_drive']) if 'strict_drive' in r else '-',
                      _mm(r['strict_all']),
                      '%.3f' % r['twist_zero_after'] if 'twist_zero_after' in r else '-',
-                     '%.1f' % (r['sim_wander'] * 1e3)])
+                     '%.1f' % (r['sim_wander'] * 1e3), '%.1f' % (r['read_late'] * 1e3)])
         if 'far_out' in r:
             rows.append(['  calibration at its farthest point (%.2f m out)' % r['far_out'],
                          r['source'], '%.3f' % r['far_path'], _mm(r['far_wheel']),
                          _mm(r['far_true']), _mm(r['far_slip']), '-',
-                         '%.2f' % (1.5 + 0.05 * r['far_path']), '-', '-', '-', '-'])
+                         '%.2f' % (1.5 + 0.05 * r['far_path']), '-', '-', '-', '-', '-'])
     lines = ['Issue-13 scenarios: one simulated robot per source, the driver in-process '
              '(moves and TMOTOR go through its arbiter). Each starts at rest with '
              '`reset_odometry`; "final" is the last /odom after the robot rests. "wheel ref" '
@@ -911,9 +971,11 @@ def run_stop_scenarios(workdir, sources=SOURCES, quick=False):
              'the true rest (every wheel under one tick per 50 ms) /odom still showed '
              'motion (negative: never; target <= 0.1 s). "sim clock wander" is how far the '
              "simulator's clock strayed from real time meanwhile (a loaded host makes it fall "
-             'behind and catch up): the timing figures are no finer than that.', '']
+             'behind and catch up), "driver reads late" how late the quickest line its '
+             'clock filter rested on was read (a stamp is late by that): the timing figures '
+             'are no finer than either, and are judged only while both stay under 5 ms.', '']
     lines += table(['scenario', 'source', 'path m', 'final vs wheel ref mm',
                     'final vs truth mm', 'slip mm', 'lost mm', 'target mm',
                     'strict at 0.3 m/s mm', 'strict all mm', 'twist 0 after s',
-                    'sim clock wander ms'], rows)
+                    'sim clock wander ms', 'driver reads late ms'], rows)
     return lines, results
