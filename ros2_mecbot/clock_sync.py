@@ -35,8 +35,9 @@ The estimator
   (firmware clock against host clock: a ceramic resonator is off by up to
   0.5 %, a loaded simulator runs slower than real time) is the slope between
   the lowest point of the older and of the newer half of the window's samples
-  (halves by count, so that neither rests on a fresh epoch's one or two idle
-  lines; lowest after removing the current drift estimate, so it converges). The
+  (halves by count, each of 8 samples at least, so that neither rests on a
+  fresh epoch's first idle lines; lowest after removing the current drift
+  estimate, so it converges). The
   offset is the lowest line of that slope under every kept sample, so no
   sample ever maps to a time after it was read.
 * **Steps.** If every sample of the last ``step_confirm_s`` (at least three)
@@ -91,6 +92,10 @@ class FirmwareClock:
     """
 
     STEP_CONFIRM_SAMPLES = 3  # and step_confirm_s: one late line never moves the envelope
+    # Samples each half of the window needs before a drift is fitted between their minima:
+    # the minimum of a few lines is no floor when a busy host read them late (a fresh
+    # epoch: 35-83 ms). Eight: 8 s of 1 Hz idle lines, 0.4 s of driving.
+    RATE_HALF_SAMPLES = 8
     RESTART_CONFIRM_LINES = 3  # lines behind the clock, in step, that make a restart
 
     def __init__(self, window_s: float = 20.0, bucket_s: float = 0.5,
@@ -293,13 +298,17 @@ class FirmwareClock:
     def _floor_slope(self) -> float | None:
         """Return the slope between the lowest sample of the older and of the newer half.
 
-        Halves by samples, not by time: each holds half the samples of the window, so
-        neither minimum rests on one or two lines. (Halves of the buckets let a fresh
-        epoch's first idle lines, two samples, be the older half: read 26 ms late, they
-        tilted the line by 1 % in 2 s.) None: the two lie under min_rate_span_s apart.
+        Halves by samples, not by time, each of RATE_HALF_SAMPLES at least, so neither
+        minimum rests on one or two lines. (Halves of the buckets let a fresh epoch's
+        first idle lines be the older half: two lines read 26-83 ms late tilted the line
+        by 1-3 % in 2 s.) None: too few samples, or the two minima lie under
+        min_rate_span_s apart.
         """
         items = list(self._buckets)
-        half, seen, split = sum(b.count for b in items) / 2.0, 0, 1
+        samples = sum(b.count for b in items)
+        if samples < 2 * self.RATE_HALF_SAMPLES:
+            return None
+        half, seen, split = samples / 2.0, 0, 1
         for split, b in enumerate(items[:-1], start=1):
             seen += b.count
             if seen >= half:

@@ -234,24 +234,37 @@ def test_garbled_t_us_ahead_is_dropped_by_the_next_line():
     assert len(errors) == 60 and max(abs(e) for e in errors) < link.d_min + 0.003
 
 
-def test_a_late_first_line_does_not_tilt_the_clock():
-    # A fresh epoch (seen on the simulated robot, a rig 2 s after connecting): the boot's
-    # ENC read 35 ms late and one 1 Hz idle ENC 26 ms late, then the drive's 20 Hz ENCs
-    # read promptly. A drift fitted to those few early lines (then -1.2 %) tilted the
-    # envelope: stamps 25 ms early within 2 s. Only the floor the lines show may move
-    # the drift: stamps once the drive began stay within 0.5 ms early / 3 ms late.
-    # The drive's first second is read 0.5 ms later than the rest (the reader settling),
-    # so the quickest of the newer lines lies over 2 s after the idle one.
+# Fresh epochs seen on the simulated robot (a rig 2-3 s after connecting, a busy test
+# process): (firmware s, read this much late) of the boot's ENC and the 1 Hz idle ones.
+LATE_FIRST_LINES = {
+    # Both idle lines late, then the drive: halves of the window's buckets made those two
+    # the older half (-1.2 %: stamps 25 ms early within 2 s).
+    'two late idle lines': [(0.022, 0.035), (1.022, 0.026)],
+    # Two late, one prompt: halves of the window's samples, four of them, still made the
+    # two late ones the older half (-2.8 %).
+    'two late then one prompt': [(0.022, 0.060), (1.122, 0.083), (2.122, 0.0)],
+}
+
+
+@pytest.mark.parametrize('history', sorted(LATE_FIRST_LINES))
+def test_late_first_lines_do_not_tilt_the_clock(history):
+    # Then the drive's 20 Hz ENCs, read promptly. A drift fitted to a few early lines
+    # tilted the envelope; stamps once the drive began must stay within 0.5 ms early
+    # and 3 ms late (as in the tests above). The drive is read a little later than a
+    # prompt idle line (a busier reader): 1 ms in its first second, 0.3 ms after, so the
+    # quickest of the newer lines is a prompt idle one, or lies over 2 s after the idle
+    # ones.
     clock = cs.FirmwareClock()
     link = FakeLink(jitter=0.0001)
 
     def feed(fw_s, extra=0.0):
         t_us, read_at, true = link.sample(fw_s)
         return clock.observe(t_us, read_at + extra, ENC_BYTES) - true
-    feed(0.022, extra=0.035)
-    feed(1.022, extra=0.026)
-    errors = [feed(fw, extra=0.0005 if fw < 3.2 else 0.0)
-              for fw in (2.1 + 0.05 * i for i in range(100))]  # 5 s of driving
+    for fw_s, late in LATE_FIRST_LINES[history]:
+        feed(fw_s, extra=late)
+    start = LATE_FIRST_LINES[history][-1][0] + 1.0
+    errors = [feed(fw, extra=0.001 if fw < start + 1.1 else 0.0003)
+              for fw in (start + 0.05 * i for i in range(100))]  # 5 s of driving
     assert min(errors) >= -0.0005, 'stamps %.1f ms early' % (-min(errors) * 1e3)
     assert max(errors) < link.d_min + 0.003
     assert abs(clock.drift) < 1e-3
