@@ -67,7 +67,8 @@ def report(r):
              ', at 0.3 m/s %.2f mm' % (r['strict_drive'] * 1e3) if 'strict_drive' in r else '',
              ', twist 0 after %.3f s' % r['twist_zero_after'] if 'twist_zero_after' in r
              else ''))
-    print('  clocks: %r' % (r['clock'],))
+    print('  clocks: %r; sim clock wander %.1f ms, driver reads late by %.1f ms'
+          % (r['clock'], r['sim_wander'] * 1e3, r['read_late'] * 1e3))
 
 
 def check_final(r):
