@@ -98,24 +98,26 @@ class WiringCheckService:
             response.message = problem
             node.get_logger().warning('check_wiring refused: %s' % problem)
             return response
+        # The outcome is logged before the request leaves in_flight: a shutdown waits
+        # for that, so its closing line comes after (not before) the check's last word.
         with node.in_flight('wiring check'):
             done = concurrent.futures.Future()
             worker = threading.Thread(target=self._work, args=(token, request, stage, done),
                                       name='mecbot-wiring-check', daemon=True)
             worker.start()
             outcome = await node.ros_future(done)
-        if isinstance(outcome, Exception) or outcome is None:
-            response.success = False
-            response.message = 'wiring check failed: %s' % (outcome or 'no result')
-            node.get_logger().error(response.message)
+            if isinstance(outcome, Exception) or outcome is None:
+                response.success = False
+                response.message = 'wiring check failed: %s' % (outcome or 'no result')
+                node.get_logger().error(response.message)
+                return response
+            verdicts, pending = outcome
+            response.results = [_to_msg(verdicts[w]) for w in proto.WHEELS if w in verdicts]
+            response.needs_hand_check = pending
+            response.success = all(v.ok for v in verdicts.values())
+            response.message = wiring_check.summary(verdicts)
+            node.get_logger().info('wiring check (%s): %s' % (stage, response.message))
             return response
-        verdicts, pending = outcome
-        response.results = [_to_msg(verdicts[w]) for w in proto.WHEELS if w in verdicts]
-        response.needs_hand_check = pending
-        response.success = all(v.ok for v in verdicts.values())
-        response.message = wiring_check.summary(verdicts)
-        node.get_logger().info('wiring check (%s): %s' % (stage, response.message))
-        return response
 
     def _request_problem(self, request, stage):
         node = self._node

@@ -373,15 +373,17 @@ class CalibrationFeature:
                                            'will turn)' % TOTAL_S)
                     how, message = await self._follow(token, run, finished, written,
                                                       goal_handle)
+                # Logged before the request leaves in_flight: a shutdown waits for that,
+                # so its closing line comes after the calibration's last word.
+                self.runs[{'succeed': 'saved', 'cancel': 'aborted'}.get(how, 'failed')] += 1
+                if how == 'succeed':
+                    node.get_logger().info(message)
+                else:
+                    node.get_logger().warning(message)
         finally:
             if finished is not None:
                 node.replies.give_up(finished)
             token.release()
-        self.runs[{'succeed': 'saved', 'cancel': 'aborted'}.get(how, 'failed')] += 1
-        if how == 'succeed':
-            node.get_logger().info(message)
-        else:
-            node.get_logger().warning(message)
         return how, message, run
 
     async def _brake(self, token):
