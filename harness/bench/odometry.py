@@ -19,6 +19,7 @@ Run alone: ``python -m harness.bench odometry``.
 """
 
 import bisect
+import collections
 import json
 import math
 import random
@@ -462,6 +463,7 @@ class SimClock:
     def __init__(self, sim):
         self.sim = sim
         self.samples = []  # (monotonic, sim t, round trip)
+        self._cache_n, self._cache = -1, None  # quick samples of the first _cache_n
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -480,6 +482,18 @@ class SimClock:
         self._stop.set()
         self._thread.join(2.0)
 
+    def _quick_samples(self):
+        """Return ([(monotonic, sim t)] of the quick samples, their monotonic times), cached."""
+        n = len(self.samples)
+        if self._cache_n != n:
+            samples = self.samples[:n]
+            good = [(m, t) for m, t, rtt in samples if rtt < self.QUICK_S]
+            if len(good) < 2:
+                good = sorted((m, t) for m, t, _ in sorted(samples, key=lambda s: s[2])[:10])
+            self._cache = (good, [m for m, _ in good])
+            self._cache_n = n
+        return self._cache
+
     def wander(self, t0, t1):
         """Return how far the simulator's clock wandered against ours in sim [t0, t1] (s).
 
@@ -494,10 +508,7 @@ class SimClock:
 
     def to_sim(self, monotonic_s):
         """Map a monotonic time to sim time (linear between the nearest quick samples)."""
-        good = [(m, t) for m, t, rtt in self.samples if rtt < self.QUICK_S]
-        if len(good) < 2:
-            good = sorted((m, t) for m, t, _ in sorted(self.samples, key=lambda s: s[2])[:10])
-        times = [m for m, _ in good]
+        good, times = self._quick_samples()
         i = min(max(bisect.bisect_left(times, monotonic_s), 1), len(good) - 1)
         (m0, t0), (m1, t1) = good[i - 1], good[i]
         rate = (t1 - t0) / (m1 - m0) if m1 > m0 else 1.0
@@ -653,10 +664,16 @@ class StopRig:
         For each ENC there, the quickest read in the filter's window up to it (the
         floor its stamp rests on); the largest of those. inf: no ENC there.
         """
-        delays = self.read_delays()
         window = self.driver._odometry.clock.window_s
-        floors = [min(d for f, d in delays if fw - window <= f <= fw)
-                  for fw, _ in delays if t0 <= fw <= t1]
+        floors, quickest = [], collections.deque()  # (fw, delay), delays increasing
+        for fw, delay in self.read_delays():  # in firmware-time order
+            while quickest and quickest[-1][1] >= delay:
+                quickest.pop()
+            quickest.append((fw, delay))
+            while quickest[0][0] < fw - window:
+                quickest.popleft()
+            if t0 <= fw <= t1:
+                floors.append(quickest[0][1])
         return max(floors, default=math.inf)
 
     def _quick_read_lately(self):
