@@ -72,6 +72,9 @@ demo: setup sim
 # in one piece in the log.
 PYTEST_WORKERS ?= 2
 PYTEST := $(VPY) -m pytest test
+# worksteal: an idle worker takes tests queued for the other, so neither ends waiting
+# while the other still has a long calibration or soak ahead of it.
+PYTEST_PARALLEL := $(PYTEST) -n $(PYTEST_WORKERS) --dist worksteal -m 'not serial'
 
 test:
 	@$(MAKE) --no-print-directory -j3 -Otarget test-parallel
@@ -88,11 +91,11 @@ test-firmware: toolchain sim
 
 # Both pytest phases, one after the other (what `make test` runs of pytest).
 test-python: venv sim
-	$(PYTEST) -n $(PYTEST_WORKERS) -m 'not serial'
+	$(PYTEST_PARALLEL)
 	$(PYTEST) -m serial
 
 test-python-parallel: venv sim
-	$(PYTEST) -n $(PYTEST_WORKERS) -m 'not serial'
+	$(PYTEST_PARALLEL)
 
 test-python-serial: venv sim
 	$(PYTEST) -m serial

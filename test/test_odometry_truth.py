@@ -188,8 +188,9 @@ def test_firmware_reset_while_driving(rig):
 
 def test_whole_calibration_farthest_point_and_end(tmp_path):
     # Not serial: every check here is on the firmware's (the simulator's) clock, so it
-    # runs on its own rig beside other tests.
-    rig = scenarios.StopRig(tmp_path, 'odom')
+    # runs on its own rig beside other tests, at three times real time (it sends no VEL;
+    # flat out the simulator makes about 3.8 x on this machine).
+    rig = scenarios.StopRig(tmp_path, 'odom', speed=3.0)
     try:
         r = scenarios.whole_calibration(rig)
     finally:
