@@ -188,9 +188,10 @@ def test_firmware_reset_while_driving(rig):
 
 def test_whole_calibration_farthest_point_and_end(tmp_path):
     # Not serial: every check here is on the firmware's (the simulator's) clock, so it
-    # runs on its own rig beside other tests, at three times real time (it sends no VEL;
-    # flat out the simulator makes about 3.8 x on this machine).
-    rig = scenarios.StopRig(tmp_path, 'odom', speed=3.0)
+    # runs on its own rig beside other tests. In real time: the driver's clock filter
+    # takes a firmware clock within 20 % of the host's (a real board's is within 0.5 %);
+    # at three times real time a clean-clone run put the final pose 20 mm off.
+    rig = scenarios.StopRig(tmp_path, 'odom')
     try:
         r = scenarios.whole_calibration(rig)
     finally:

@@ -607,9 +607,9 @@ class StopRig:
     def __init__(self, workdir, odom_source='odom', reset_on_open=True, speed=1.0):
         """Start the simulator (speed: sim-time / wall-time) and the driver on it.
 
-        Only a real-time rig (speed 1) can have its stamps judged; a faster one
-        suits scenarios judged on the firmware's clock alone (a calibration), and
-        must not take VEL (the driver's 10 Hz keep-alive is wall time).
+        Only a real-time rig (speed 1) can have its stamps judged. The driver
+        itself expects a firmware clock within 20 % of the host's (its clock
+        filter's max_drift): a faster rig is for looking, not for asserting.
         """
         from nav_msgs.msg import Odometry
         from rclpy.parameter import Parameter
