@@ -7,8 +7,9 @@ body twist, motor duty) and, where timing matters, in simulated time.
 
 Tests that involve the host's wall clock (VEL streams, the watchdog) run in
 real time and are marked serial (a host made late by other tests' load would
-trip the watchdog); the rest run faster than real time. The power cycle and the
-budgets through faults are scripted runs (run_scripted: simulated time, no pty).
+trip the watchdog); the rest run faster than real time. The power cycle, the stall
+under VEL and the budgets through faults are scripted runs (run_scripted: simulated
+time, no pty).
 Run with ``pytest -s`` to see the measured figures (lines starting with ``FIGURE``).
 """
 
@@ -493,35 +494,27 @@ def test_stall_during_move_reports_wheel_and_position(robot_factory):
     assert replies(robot.fw.lines_until('DONE', 5.0))[-1] == 'DONE'
 
 
-@pytest.mark.serial  # host VEL stream in wall time to a real-time chip
-def test_stall_under_vel_detected_after_5s(robot_factory):
-    robot = robot_factory(speed=1.0)
-    robot.fw.skip()
-    robot.fw.send('VEL,200,0,0')
-    robot.fw.expect('OK', 2.0)
-    robot.vel_for('VEL,200,0,0', 0.5)
-    robot.sim.control('stall RR on')
-    t_stall = robot.sim_time()
-    stalled_at = robot.true_ticks()[3]
-    t_error = None
-    deadline = time.monotonic() + 9.0
-    while time.monotonic() < deadline:
-        robot.vel_for('VEL,200,0,0', 0.1)
-        if any(t == 'ERROR: Stalled' for _, t in robot.fw.lines):
-            t_error = robot.sim_time()
-            break
-    lines = replies(robot.fw.take())
-    robot.sim.control('stall RR off')
-    assert t_error is not None, lines
+def test_stall_under_vel_detected_after_5s(tmp_path):
+    # Scripted, in simulated time: the VEL stream every 100 ms of the firmware's clock
+    # (no host to fall late), RR blocked 0.7 s into the drive.
+    t_stall, t_end = 1.0, 7.0
+    inputs = [(round(0.3 + 0.1 * k, 3), 'VEL,200,0,0') for k in range(int((t_end - 0.3) / 0.1))]
+    run = run_scripted(tmp_path, until=t_end + 0.5, faults=[(t_stall, 'stall RR on')],
+                       inputs=inputs + [(t_end + 0.1, 'STOP')])
+    out = run.output()
+    texts = [t for _, t in out]
+    t_error = next(t for t, text in out if text == 'ERROR: Stalled')
+    truth = run.truth()
+    stalled_at = next(r for r in truth if r['t'] >= t_stall + 0.02)['wheel_ticks'][3]
+    lines = replies(texts)
     assert 'ERROR: Watchdog' not in lines
     index = lines.index('ERROR: Stalled')
     assert lines[index - 1] == 'STALL,RR,pos=%d' % stalled_at
-    robot.fw.read_for(0.1)
-    assert is_braked(robot.sim.truth())
+    assert is_braked(next(r for r in truth if r['t'] >= t_error + 0.1))
     figure('stall (VELOCITY): ERROR: Stalled %.2f s (sim) after RR was blocked',
            t_error - t_stall)
     assert 4.9 <= t_error - t_stall <= 5.6
-    assert replies(robot.stop()) == ['DONE']
+    assert lines[-1] == 'DONE'
 
 
 def test_i2c_fault_reported_firmware_keeps_answering_and_recovers(robot_factory):

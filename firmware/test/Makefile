@@ -13,7 +13,14 @@ TEST_SRCS := $(wildcard $(HERE)/test_*.cpp) $(HERE)/fake_port.cpp
 EXTRA_SRCS ?=
 
 WARN := -Wall -Wextra -Werror
-COMMON := -I$(SRC) -I$(HERE) -g -O1 -MMD -MP
+# -g1: line tables for readable backtraces. The strict build is optimised (-O1) for
+# the warnings that need the optimiser (-Wmaybe-uninitialized under -Werror); the
+# sanitised one is not: ASan and UBSan check every access either way, and at -O1
+# with full -g it took four times as long to compile (12.5 s against 3.2 s per test
+# file here), most of make test's CPU beside pytest.
+COMMON := -I$(SRC) -I$(HERE) -g1 -MMD -MP
+STRICT_OPT := -O1
+SAN_OPT := -O0
 # The core must stay within C++11 (avr-gcc 5.4); gtest itself needs C++14+.
 CORE_STD := -std=gnu++11 -fno-exceptions -fno-rtti
 TEST_STD := -std=gnu++17
@@ -47,28 +54,28 @@ $(SAN_BIN): $(SAN_CORE_OBJS) $(SAN_TEST_OBJS)
 
 $(BUILD)/strict/src/%.o: $(SRC)/%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(CORE_STD) $(WARN) $(COMMON) -c $< -o $@
+	$(CXX) $(CORE_STD) $(WARN) $(STRICT_OPT) $(COMMON) -c $< -o $@
 
 $(BUILD)/strict/test/%.o: $(HERE)/%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(TEST_STD) $(WARN) $(COMMON) -c $< -o $@
+	$(CXX) $(TEST_STD) $(WARN) $(STRICT_OPT) $(COMMON) -c $< -o $@
 
 $(BUILD)/asan/src/%.o: $(SRC)/%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(CORE_STD) $(WARN) $(SAN) $(COMMON) -c $< -o $@
+	$(CXX) $(CORE_STD) $(WARN) $(SAN) $(SAN_OPT) $(COMMON) -c $< -o $@
 
 $(BUILD)/asan/test/%.o: $(HERE)/%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(TEST_STD) $(WARN) $(SAN) $(COMMON) -c $< -o $@
+	$(CXX) $(TEST_STD) $(WARN) $(SAN) $(SAN_OPT) $(COMMON) -c $< -o $@
 
 # Stand-ins given by absolute path outside the tree land under extra/.
 $(BUILD)/strict/extra/%.o: /%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(CORE_STD) $(WARN) $(COMMON) -c $< -o $@
+	$(CXX) $(CORE_STD) $(WARN) $(STRICT_OPT) $(COMMON) -c $< -o $@
 
 $(BUILD)/asan/extra/%.o: /%.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(CORE_STD) $(WARN) $(SAN) $(COMMON) -c $< -o $@
+	$(CXX) $(CORE_STD) $(WARN) $(SAN) $(SAN_OPT) $(COMMON) -c $< -o $@
 
 clean:
 	rm -rf $(BUILD)/strict $(BUILD)/asan

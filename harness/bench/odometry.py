@@ -295,7 +295,8 @@ def run_odometry(workdir, scale=1.0, walk_s=60.0, settle=1.0, quick=False):
     """Drive every scenario on two simulated robots (one per source); return a section.
 
     Then the issue-13 scenarios (stops, a move, calibration, TMOTOR, a reset, a
-    reconnect) for each source; quick runs only a short deadman stop.
+    reconnect) for each source. quick: the strafe square and the walk, then only a short
+    deadman stop.
     """
     from std_srvs.srv import Trigger
 
@@ -317,7 +318,10 @@ def run_odometry(workdir, scale=1.0, walk_s=60.0, settle=1.0, quick=False):
         wait_for(lambda: teleop.subscribers() >= 1, 30.0, 'both drivers')
         teleop.start()
         wait_for(lambda: all(r.samples for r in robots), 30.0, 'odom from both drivers')
-        for name, description, (f, duration) in scenarios(scale, walk_s):
+        chosen = scenarios(scale, walk_s)
+        if quick:  # the machinery: the strafe square and the walk (every loop is the same)
+            chosen = chosen[1::2]
+        for name, description, (f, duration) in chosen:
             teleop.command(0.0, 0.0, 0.0)
             time.sleep(settle)
             for robot in robots:
