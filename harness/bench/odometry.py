@@ -608,21 +608,19 @@ class StopRig:
 
     _count = 0
 
-    def __init__(self, workdir, odom_source='odom', reset_on_open=True, speed=1.0):
-        """Start the simulator (speed: sim-time / wall-time) and the driver on it.
+    def __init__(self, workdir, odom_source='odom', reset_on_open=True):
+        """Start a real-time simulator and the driver on it.
 
-        Only a real-time rig (speed 1) can have its stamps judged. The driver
-        itself expects a firmware clock within 20 % of the host's (its clock
-        filter's max_drift): a faster rig is for looking, not for asserting.
+        Real time: the driver expects a firmware clock within 20 % of the host's
+        (its clock filter's max_drift), as a real board's is.
         """
         from nav_msgs.msg import Odometry
         from rclpy.parameter import Parameter
         from ros2_mecbot.driver_node import MecbotDriver
         self.source = odom_source
-        self.speed = speed
         StopRig._count += 1  # a namespace of its own: several rigs may run in one domain
         self.ns = '/odometry_stops_%d' % StopRig._count
-        self.sim = SimulatedRobot(workdir=workdir, speed=speed, reset_on_open=reset_on_open)
+        self.sim = SimulatedRobot(workdir=workdir, speed=1.0, reset_on_open=reset_on_open)
         self.sim.start()
         realtime_simulator(self.sim)  # keeps real time on a loaded host, where granted
         self.ros = RosClient('odometry_stops_%s' % odom_source)
@@ -715,8 +713,7 @@ class StopRig:
         Without one the scenario runs; its stamps are then reported, not judged.
         """
         self.wait_rest()
-        if self.speed == 1.0:  # the only rig whose stamps are judged
-            poll_until(self._quick_read_lately, QUICK_READ_WAIT_S, interval=0.1)
+        poll_until(self._quick_read_lately, QUICK_READ_WAIT_S, interval=0.1)
         reply = self.call('reset_odometry')
         if reply is None or not reply.success:
             raise RuntimeError('reset_odometry failed')
